@@ -70,6 +70,7 @@ class CanbenchBus(BusABC):
         node_name: str | None = None,
         mailboxes: int = 3,
         tx_queue_len: int = 1024,
+        opened_by: str | None = None,
         **kwargs: Any,
     ) -> None:
         if rx_queue_size < 0:
@@ -98,9 +99,10 @@ class CanbenchBus(BusABC):
         with self.kernel.lock:
             self.wire.attach(self.controller)
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
-        #: module that opened the bus (python-can's for `can.Bus(...)`, the HAL for firmware):
-        #: a leak check tells a test's own buses from simulated hardware by it
-        self.opened_by: str = sys._getframe(1).f_globals.get("__name__", "")
+        #: module that opened the bus (python-can's for `can.Bus(...)`, the HAL for firmware,
+        #: which says so: compiled code has no frame to look at): a leak check tells a test's
+        #: own buses from simulated hardware by it
+        self.opened_by: str = opened_by or sys._getframe(1).f_globals.get("__name__", "")
         _open_buses.add(self)
 
     # -- receive ------------------------------------------------------------------------------
@@ -147,8 +149,8 @@ class CanbenchBus(BusABC):
         with kernel.lock:
             if timeout is None:
                 # Block "forever": until a frame comes or nothing is left that could send one.
-                while not self._rx and kernel.next_event_ns() is not None:
-                    kernel.run_until_ns(kernel.next_event_ns(), lambda: bool(self._rx))
+                while not self._rx and (next_ns := kernel.next_event_ns()) is not None:
+                    kernel.run_until_ns(next_ns, lambda: bool(self._rx))
             else:
                 end_ns = kernel.now_ns + round(timeout * NS_PER_S)
                 kernel.run_until_ns(end_ns, lambda: bool(self._rx))

@@ -149,7 +149,7 @@ class Kernel:
         return np.random.default_rng(int.from_bytes(digest[:8], "little"))
 
     # -- running ------------------------------------------------------------------------------
-    def run_until_ns(self, end_ns: int, predicate: Callable[[], bool] | None = None) -> bool:
+    def run_until_ns(self, end_ns: int, predicate: Callable[[], object] | None = None) -> bool:
         """Run events up to and including `end_ns`; stop early once `predicate()` holds.
 
         Returns True if the predicate became true (checked after each event), else False. The
@@ -187,7 +187,7 @@ class Kernel:
             raise KernelError(f"run_for needs a non-negative duration, got {seconds} s")
         self.run_until_ns(self._now_ns + seconds_to_ns(seconds))
 
-    def run_until(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
+    def run_until(self, predicate: Callable[[], object], timeout_s: float) -> bool:
         """Run until `predicate()` holds or `timeout_s` of virtual time pass; True if it held."""
         if timeout_s < 0:
             raise KernelError(f"timeout must not be negative, got {timeout_s} s")

@@ -73,11 +73,11 @@ class Entry:
 
 
 def _entry_of(var: ODVariable) -> Entry:
-    spec = NUMERIC_TYPES.get(var.data_type)
-    if spec is None:
-        raise EdsError(
-            f"0x{var.index:04X}sub{var.subindex}: data type 0x{var.data_type:04X} not supported"
-        )
+    data_type = var.data_type
+    spec = None if data_type is None else NUMERIC_TYPES.get(data_type)
+    if data_type is None or spec is None:
+        shown = "missing" if data_type is None else f"0x{data_type:04X}"
+        raise EdsError(f"0x{var.index:04X}sub{var.subindex}: data type {shown} not supported")
     code, _, low, high = spec
     low = var.min if var.min is not None else low
     high = var.max if var.max is not None else high
@@ -86,7 +86,7 @@ def _entry_of(var: ODVariable) -> Entry:
         index=var.index,
         subindex=var.subindex,
         name=var.name,
-        data_type=var.data_type,
+        data_type=data_type,
         access=var.access_type,
         codec=struct.Struct("<" + code),
         low=low,
@@ -117,18 +117,18 @@ def _parse(eds_path: Path | str, node_id: int) -> tuple[Entry, ...]:
             od = import_od(str(eds_path), node_id)
         except Exception as exc:  # the parser raises many kinds; all mean "bad EDS"
             raise EdsError(f"cannot load EDS {eds_path}: {exc}") from None
-        entries = []
+        entries: list[tuple[Entry, bool]] = []
         for obj in od.values():
             subs = obj.values() if isinstance(obj, ODRecord | ODArray) else (obj,)
             entries.extend((_entry_of(var), bool(var.relative)) for var in subs)
         if len(_parsed) >= PARSED_CACHE_SIZE:
             _parsed.clear()
         cached = _parsed[content] = (node_id, tuple(entries))
-    parsed_for, entries = cached
+    parsed_for, parsed = cached
     shift = node_id - parsed_for
     return tuple(
         replace(e, default=e.default + shift, value=e.default + shift) if relative and shift else e
-        for e, relative in entries
+        for e, relative in parsed
     )
 
 

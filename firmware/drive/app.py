@@ -93,8 +93,8 @@ def eds_path() -> str:
 
 
 def _clamp(value: float, limit: int) -> int:
-    value = round(value)
-    return limit if value > limit else -limit if value < -limit else value
+    rounded = round(value)
+    return limit if rounded > limit else -limit if rounded < -limit else rounded
 
 
 class DriveApp:
@@ -352,8 +352,10 @@ class DriveApp:
             if fault is not None:
                 self._on_fault(fault, _clamp(self._pot.volts * MILLI, I16_MAX))
         else:
-            z = self._encoder.read()
-            fault = self.encoder_check.check(self._encoder.count)
+            encoder = self._encoder
+            assert encoder is not None  # a drive has a pot or an encoder (see __init__)
+            z = encoder.read()
+            fault = self.encoder_check.check(encoder.count)
             if fault is not None and self._current_trusted:
                 self._on_fault(fault)
         self.kalman.step(z)
@@ -385,7 +387,7 @@ class DriveApp:
         self._e_torque.value = _clamp(torque_permille, I16_MAX)
         self._e_current.value = _clamp(torque_permille, I16_MAX)
         if self._encoder is not None:
-            position = self._encoder.count
+            position = float(self._encoder.count)
         else:
             position = self.kalman.position_rad * self._position_units_per_rad
         self._e_position.value = _clamp(position, I32_MAX)

@@ -72,7 +72,7 @@ class CurrentLoop:
         self.integral_v = 0.0
         self.saturated = False
         self._expected_from_ref = 0.0  # (1 - a) i_ref[k-1]
-        self._last_i = None
+        self._last_i: float | None = None
 
     def step(self, i_ref_a: float, i_meas_a: float, speed_rad_s: float) -> float:
         """One tick: the terminal voltage to apply."""

@@ -20,7 +20,7 @@ from canbench.firmware.runtime.hal.pwm import DacOutput, PwmOutput
 from canbench.firmware.runtime.hal.qdec import QuadratureDecoder
 from canbench.firmware.runtime.task import FirmwareTask
 from canbench.firmware.runtime.watchdog import Watchdog
-from canbench.plant.kernel import NS_PER_S
+from canbench.plant.kernel import NS_PER_S, EventHandle
 from canbench.plant.world import World
 
 
@@ -90,7 +90,7 @@ class Mcu:
         self.resets: list[ResetRecord] = []
         self.boots = 0
         self._boot_ns = 0
-        self._pending_boot = None
+        self._pending_boot: EventHandle | None = None
         self.stopped_tasks_overruns = 0
         self.stopped_tasks_missed = 0
         if start:

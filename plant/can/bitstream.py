@@ -239,7 +239,7 @@ def _as_bytes(data: object) -> bytes:
 
 def frame_bits(
     arbitration_id: int,
-    data: bytes,
+    data: object,
     *,
     is_extended: bool = False,
     is_remote: bool = False,
@@ -253,13 +253,12 @@ def frame_bits(
     dlc: classic data frames take len(data) (or 9..15 with 8 bytes, which ISO reads as 8);
     remote frames take any 0..15 with empty data (default 0); FD frames accept either the
     byte length (python-can's convention) or the 4-bit code matching len(data).
-    Results are cached, so repeated frames cost one dict lookup.
+    Results are cached, so repeated frames cost one dict lookup. `data` is any bytes-like
+    object; anything else raises FrameError.
     """
-    if type(data) is not bytes:
-        data = _as_bytes(data)
     return _frame_bits(
         arbitration_id,
-        data,
+        data if type(data) is bytes else _as_bytes(data),
         is_extended,
         is_remote,
         dlc,

@@ -212,10 +212,11 @@ class GripperMechanics:
 
     def _add_object(self, obj: ObjectSpec) -> pymunk.Body:
         c = self.config.contact
-        if obj.shape == "sphere":
-            moment = pymunk.moment_for_circle(obj.mass_kg, 0.0, obj.radius_m)
+        radius_m = obj.radius_m
+        if radius_m is not None:  # a sphere
+            moment = pymunk.moment_for_circle(obj.mass_kg, 0.0, radius_m)
             body = pymunk.Body(obj.mass_kg, moment)
-            shape: pymunk.Shape = pymunk.Circle(body, obj.radius_m)
+            shape: pymunk.Shape = pymunk.Circle(body, radius_m)
         else:
             vertices = obj.polygon_m()
             body = pymunk.Body(obj.mass_kg, pymunk.moment_for_poly(obj.mass_kg, vertices))

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TypeAlias
 
 import numpy as np
 
@@ -27,7 +28,7 @@ from canbench.plant.sensors.current_sensor import CurrentSensor
 from canbench.plant.sensors.encoder import QuadratureEncoder
 from canbench.plant.sensors.potentiometer import Potentiometer
 
-RngSource = np.random.Generator | Callable[[str], np.random.Generator]
+RngSource: TypeAlias = np.random.Generator | Callable[[str], np.random.Generator]
 SENSOR_STREAMS = (
     "gripper.pot",
     "gripper.left_encoder",

@@ -54,8 +54,8 @@ class DcMotorState:
 
 @dataclass(frozen=True, slots=True)
 class _Discretisation:
-    phi: tuple[tuple[float, float, float], ...]
-    gamma: tuple[tuple[float, float], ...]
+    phi: tuple[tuple[float, ...], ...]  # 3 x 3
+    gamma: tuple[tuple[float, ...], ...]  # 3 x 2
     current_decay: float  # exp(-dt R / L)
     current_average: float  # g = (tau_e/dt) (1 - exp(-dt/tau_e))
     emf_torque_per_speed: float  # c_e = Kt Ke (1 - g) / R, the speed slope of tau_avg

@@ -49,6 +49,7 @@ class CanPeripheral:
                 node_name=self.node_name,
                 rx_queue_size=self.rx_fifo_frames,
                 tx_queue_len=self.tx_queue_len,
+                opened_by=__name__,
             )
 
     def power_off(self) -> None:
