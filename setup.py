@@ -1,13 +1,28 @@
-"""Maps the repository's architecture folders onto one installed `canbench` namespace.
+"""Maps the repository's architecture folders onto one installed `canbench` namespace, and
+compiles the simulation's hot path with mypyc where a C compiler is available.
 
 The folders stay at the top level of the repository (firmware/, plant/, busdrivers/, tools/,
 hil_tests/pytest_plugin/); installed, each becomes a subpackage of `canbench` so that generic
 names such as `tools` cannot clash with other distributions. Metadata lives in pyproject.toml.
+
+Compiling: the modules in `COMPILED` run on every tick of every bench (kernel, wire, MCU
+runtime, drive firmware, motors, sensors). mypyc turns the same type-annotated sources into C
+extensions, installed beside the .py files, which stay the reference; a bench runs about 2x
+faster and bit-identically (hil_tests/test_determinism.py compares against the sources). The
+build falls back to pure Python, with a warning, when mypyc or a working C compiler is missing,
+for editable installs (a stale extension would shadow edited sources), or with CANBENCH_PURE=1.
 """
 
+import os
+import shutil
+import sys
+import sysconfig
+import tempfile
+import warnings
 from pathlib import Path
 
 from setuptools import setup
+from setuptools.command.build_ext import build_ext
 
 LAYERS = {
     "canbench.firmware": "firmware",
@@ -17,6 +32,51 @@ LAYERS = {
     "canbench.pytest_plugin": "hil_tests/pytest_plugin",
 }
 DATA_PATTERNS = ["*.toml", "*.dbc", "*.eds", "*.json"]
+COMPILED = [
+    "plant/kernel.py",
+    "plant/world.py",
+    "plant/can/arbitration.py",
+    "plant/can/bitstream.py",
+    "plant/can/controller.py",
+    "plant/can/crc.py",
+    "plant/can/fault_confinement.py",
+    "plant/can/faults.py",
+    "plant/can/stats.py",
+    "plant/can/wire.py",
+    "plant/motors/dc_motor.py",
+    "plant/motors/params.py",
+    "plant/sensors/current_sensor.py",
+    "plant/sensors/encoder.py",
+    "plant/sensors/noise.py",
+    "plant/sensors/potentiometer.py",
+    "plant/gripper/config.py",
+    "plant/gripper/mechanics.py",
+    "plant/gripper/plant.py",
+    "firmware/runtime/mcu.py",
+    "firmware/runtime/task.py",
+    "firmware/runtime/watchdog.py",
+    "firmware/runtime/hal/adc.py",
+    "firmware/runtime/hal/can.py",
+    "firmware/runtime/hal/gpio.py",
+    "firmware/runtime/hal/pwm.py",
+    "firmware/runtime/hal/qdec.py",
+    "firmware/canopen/cob_id.py",
+    "firmware/canopen/device.py",
+    "firmware/canopen/emcy.py",
+    "firmware/canopen/heartbeat.py",
+    "firmware/canopen/nmt_slave.py",
+    "firmware/canopen/object_dictionary.py",
+    "firmware/canopen/pdo.py",
+    "firmware/canopen/sdo_abort.py",
+    "firmware/canopen/sdo_server.py",
+    "firmware/drive/app.py",
+    "firmware/drive/config.py",
+    "firmware/drive/current_loop.py",
+    "firmware/drive/estimator.py",
+    "firmware/drive/node.py",
+    "firmware/drive/safety.py",
+]
+STAGE = Path("build/mypyc_src")
 
 
 def find_layer_packages() -> tuple[list[str], dict[str, str]]:
@@ -32,9 +92,90 @@ def find_layer_packages() -> tuple[list[str], dict[str, str]]:
     return packages, package_dir
 
 
+def staged_path(source: str) -> Path:
+    """Where a source sits in the staged `canbench/...` tree mypyc reads module names from."""
+    for name, folder in LAYERS.items():
+        if source.startswith(folder + "/"):
+            return STAGE.joinpath(*name.split("."), source[len(folder) + 1 :])
+    raise ValueError(f"{source} is in no layer")
+
+
+def stage_sources() -> None:
+    """Copy the layers to build/mypyc_src/canbench/, the module names the code imports."""
+    shutil.rmtree(STAGE, ignore_errors=True)
+    for name, folder in LAYERS.items():
+        target = STAGE.joinpath(*name.split("."))
+        shutil.copytree(folder, target, ignore=shutil.ignore_patterns("__pycache__", "*.so"))
+    (STAGE / "canbench" / "__init__.py").touch()
+
+
+def c_compiler_works() -> bool:
+    """True if a C compiler can build against this Python's headers."""
+    from setuptools._distutils.ccompiler import new_compiler
+    from setuptools._distutils.errors import CCompilerError, DistutilsError
+    from setuptools._distutils.sysconfig import customize_compiler
+
+    compiler = new_compiler()
+    customize_compiler(compiler)
+    with tempfile.TemporaryDirectory() as tmp:
+        probe = Path(tmp, "probe.c")
+        probe.write_text("#include <Python.h>\nint probe(void) { return 0; }\n")
+        try:
+            compiler.compile(
+                [str(probe)], output_dir=tmp, include_dirs=[sysconfig.get_paths()["include"]]
+            )
+        except (CCompilerError, DistutilsError, OSError):
+            return False
+    return True
+
+
+def compiled_extensions() -> list:
+    """mypyc extensions for COMPILED, or [] (pure Python) with the reason as a warning."""
+    if os.environ.get("CANBENCH_PURE") == "1":
+        return []
+    if "editable_wheel" in sys.argv or "develop" in sys.argv:
+        return []
+    try:
+        from mypyc.build import mypycify
+    except ImportError:
+        warnings.warn("canbench: mypyc is not installed; installing pure Python", stacklevel=1)
+        return []
+    if not c_compiler_works():
+        warnings.warn("canbench: no working C compiler; installing pure Python", stacklevel=1)
+        return []
+    stage_sources()
+    paths = [staged_path(source).as_posix() for source in COMPILED]
+    try:
+        return mypycify(paths + ["--ignore-missing-imports", "--follow-imports=silent"])
+    except (Exception, SystemExit) as exc:  # mypyc exits on a type error it cannot compile
+        warnings.warn(f"canbench: mypyc failed ({exc}); installing pure Python", stacklevel=1)
+        return []
+
+
+class BuildExtOrPure(build_ext):
+    """Build the extensions, or none of them: a failed C build leaves a pure-Python install."""
+
+    def run(self) -> None:
+        try:
+            super().run()
+        except Exception as exc:  # compiler errors come as several distutils and OS types
+            for ext in self.extensions:
+                Path(self.get_ext_fullpath(ext.name)).unlink(missing_ok=True)
+            warnings.warn(f"canbench: C build failed ({exc}); installing pure Python", stacklevel=1)
+
+
+def remove_stale_builds() -> None:
+    """setuptools reuses build/lib*: an old extension left there would shadow today's sources."""
+    for stale in Path("build").glob("lib*"):
+        shutil.rmtree(stale, ignore_errors=True)
+
+
+remove_stale_builds()
 packages, package_dir = find_layer_packages()
 setup(
     packages=packages,
     package_dir=package_dir,
     package_data={package: DATA_PATTERNS for package in packages},
+    ext_modules=compiled_extensions(),
+    cmdclass={"build_ext": BuildExtOrPure},
 )

@@ -21,6 +21,7 @@ from canbench.plant.can.stats import BusStatistics
 from canbench.plant.kernel import NS_PER_S
 from canbench.plant.realtime import RealtimePacer
 from canbench.plant.world import World
+from canbench.tools.build_info import core_build
 from canbench.tools.fault_spec import apply_faults, parse_faults
 from canbench.tools.recorder import WireRecorder
 from canbench.tools.scenario import Scenario, ScenarioError
@@ -166,6 +167,7 @@ def _summary(
         "sim_s": round(sim_s, 9),
         "wall_s": round(wall_s, 3),
         "real_time_factor": round(sim_s / wall_s, 2) if wall_s > 0 else None,
+        "core": core_build(),
         "interrupted": bool(received),
         "signal": received.get("signal"),
         "bus": bus,

@@ -9,7 +9,8 @@ wire (arbitration, exact stuffed bit length, delivery through each controller's 
 
 prints the real-time factor (simulated seconds per wall second) for a grasp-and-hold run and,
 with --profile N, the top N functions by cumulative time under cProfile (the profile itself
-slows the run; its RTF is not the figure).
+slows the run; its RTF is not the figure). cProfile sees only Python frames: profile a
+pure-Python install (CANBENCH_PURE=1 pip install .) to see inside the compiled core.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ import can
 from canbench.busdrivers.registry import use_world
 from canbench.plant.world import World
 from canbench.tools.benches.gripper import GripperScenario
+from canbench.tools.build_info import core_build
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
@@ -89,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
         f"gripper bench: {sim_s:.1f} s simulated in {wall_s:.2f} s wall: "
         f"real-time factor {sim_s / wall_s:.2f}x "
         f"(plant {args.plant_rate_hz:.0f} Hz, SYNC {args.sync_hz:.0f} Hz; "
-        f"grasped={result['grasped']}, phase={result['phase']})"
+        f"grasped={result['grasped']}, phase={result['phase']}; core {core_build()})"
     )
     if args.profile:
         print(profile(args.seconds, params, args.profile))

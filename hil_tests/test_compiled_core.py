@@ -1,0 +1,73 @@
+"""The compiled core (setup.py builds the hot path with mypyc) is in use where it can be, and
+it runs exactly like the Python sources it is built from: same seed, same bytes in the log.
+
+The reference run imports the sources straight from this checkout, through a `canbench` tree
+of links to the layer folders placed first on the path of a fresh interpreter.
+"""
+
+import os
+import subprocess
+import sys
+import sysconfig
+from pathlib import Path
+from shutil import which
+
+import pytest
+
+import canbench.plant.kernel
+from canbench.tools.build_info import core_is_compiled
+from canbench.tools.runner import RunOptions, run_scenario
+
+REPO = Path(__file__).resolve().parents[1]
+LAYERS = {
+    "firmware": "firmware",
+    "plant": "plant",
+    "busdrivers": "busdrivers",
+    "tools": "tools",
+    "pytest_plugin": "hil_tests/pytest_plugin",
+}
+RUNS = {"gripper": 1.5, "edge-roll": 0.4}
+REFERENCE_RUN = (
+    "import sys; from pathlib import Path;"
+    "import canbench.plant.kernel as k;"
+    "assert k.__file__.endswith('.py'), k.__file__;"
+    "from canbench.tools.runner import RunOptions, run_scenario;"
+    "run_scenario(RunOptions(sys.argv[1], float(sys.argv[2]), seed=4, log_path=Path(sys.argv[3])))"
+)
+
+
+def installed_from_this_checkout() -> bool:
+    return Path(canbench.plant.kernel.__file__).resolve().is_relative_to(REPO)
+
+
+def test_the_core_is_compiled_wherever_a_c_compiler_is_installed():
+    if os.environ.get("CANBENCH_PURE") == "1":
+        pytest.skip("CANBENCH_PURE=1 asked for a pure-Python install")
+    if installed_from_this_checkout():
+        pytest.skip("an editable install runs the sources (setup.py compiles none)")
+    compiler = (sysconfig.get_config_var("CC") or "cc").split()[0]
+    if which(compiler) is None:
+        pytest.skip(f"no C compiler ({compiler}): setup.py installs pure Python")
+    assert core_is_compiled(), "setup.py fell back to pure Python: see the pip install log"
+
+
+@pytest.mark.parametrize("bench", sorted(RUNS))
+def test_the_compiled_core_writes_the_same_log_as_the_sources(tmp_path, bench):
+    if not core_is_compiled():
+        pytest.skip("the core is not compiled here: the sources are what runs")
+    tree = tmp_path / "sources" / "canbench"
+    tree.mkdir(parents=True)
+    for name, folder in LAYERS.items():
+        (tree / name).symlink_to(REPO / folder, target_is_directory=True)
+    duration_s = RUNS[bench]
+    reference = tmp_path / "sources.log"
+    env = {**os.environ, "PYTHONPATH": str(tree.parent), "PYTHONDONTWRITEBYTECODE": "1"}
+    subprocess.run(
+        [sys.executable, "-c", REFERENCE_RUN, bench, str(duration_s), str(reference)],
+        env=env,
+        check=True,
+        timeout=120,
+    )
+    compiled = tmp_path / "compiled.log"
+    run_scenario(RunOptions(bench, duration_s, seed=4, log_path=compiled))
+    assert compiled.read_bytes() == reference.read_bytes()
