@@ -52,6 +52,15 @@ COMPILED = [
     "plant/gripper/config.py",
     "plant/gripper/mechanics.py",
     "plant/gripper/plant.py",
+    "plant/ckbot/current_sense.py",
+    "plant/ckbot/edge_roll.py",
+    "plant/ckbot/encoder.py",
+    "plant/ckbot/gearmotor.py",
+    "plant/ckbot/params.py",
+    "plant/ckbot/potentiometer.py",
+    "plant/ckbot/servo_module.py",
+    "plant/ckbot/wheel_module.py",
+    "plant/ckbot/whole_arm.py",
     "firmware/runtime/mcu.py",
     "firmware/runtime/task.py",
     "firmware/runtime/watchdog.py",
@@ -75,6 +84,11 @@ COMPILED = [
     "firmware/drive/estimator.py",
     "firmware/drive/node.py",
     "firmware/drive/safety.py",
+    "firmware/ckbot/config.py",
+    "firmware/ckbot/control.py",
+    "firmware/ckbot/edge_steering.py",
+    "firmware/ckbot/module_app.py",
+    "firmware/ckbot/object_dictionary.py",
 ]
 STAGE = Path("build/mypyc_src")
 

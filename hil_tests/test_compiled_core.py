@@ -26,7 +26,7 @@ LAYERS = {
     "tools": "tools",
     "pytest_plugin": "hil_tests/pytest_plugin",
 }
-RUNS = {"gripper": 1.5, "edge-roll": 0.4}
+RUNS = {"gripper": 1.5, "edge-roll": 0.4, "whole-arm": 0.3}
 REFERENCE_RUN = (
     "import sys; from pathlib import Path;"
     "import canbench.plant.kernel as k;"

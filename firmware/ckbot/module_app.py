@@ -69,6 +69,7 @@ from canbench.firmware.ckbot.protocol import (
     emcy_payload,
 )
 from canbench.firmware.runtime.mcu import Mcu
+from canbench.firmware.runtime.task import FirmwareTask
 
 RAD_S_PER_SPEED_UNIT = 2.0 * math.pi / 60.0 / SPEED_UNITS_PER_RPM
 INT16_MAX = 0x7FFF
@@ -141,8 +142,8 @@ class CkbotModuleApp:
         )
         self._send(HEARTBEAT_BASE, HEARTBEAT.pack(NmtState.INITIALISING, self.kind, 0))
         self.loop = mcu.every(period_s, self.step, name="control", cost_s=params.module.loop_cost_s)
-        self._heartbeat_task = None
-        self._status_task = None
+        self._heartbeat_task: FirmwareTask | None = None
+        self._status_task: FirmwareTask | None = None
         self._start_heartbeat()
         self._start_status()
 
@@ -325,7 +326,9 @@ class CkbotModuleApp:
         angle = self.position.angle_rad
         return SLACK_CDEG if angle is None else _clamp_i16(math.degrees(angle) * 100.0)
 
-    def _restart(self, task: object, period_ms: int, step: Callable[[], None], name: str):
+    def _restart(
+        self, task: FirmwareTask | None, period_ms: int, step: Callable[[], None], name: str
+    ) -> FirmwareTask | None:
         if task is not None:
             task.stop()
         if period_ms <= 0:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from canbench.firmware.ckbot.protocol import (
     SDO,
@@ -29,8 +30,9 @@ from canbench.firmware.ckbot.protocol import (
 
 #: a getter returns the value, or an abort code when the value cannot be given now
 Getter = Callable[[], "int | bytes | SdoAbort"]
-#: a setter takes the decoded value and returns an abort code to refuse it, or None
-Setter = Callable[[int | bytes], SdoAbort | None]
+#: a setter takes the value as the entry's format decodes it (an int; bytes for a string) and
+#: returns an abort code to refuse it, or None
+Setter = Callable[[Any], SdoAbort | None]
 
 
 @dataclass(frozen=True)

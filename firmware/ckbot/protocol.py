@@ -28,7 +28,8 @@ from __future__ import annotations
 import enum
 import struct
 
-from canbench.firmware.canopen import cob_id, sdo_abort, sdo_server
+from canbench.firmware.canopen import cob_id, sdo_server
+from canbench.firmware.canopen import sdo_abort as abort_codes
 
 # NMT states and commands are the CiA 301 ones; re-exported for the CKBot host and firmware
 from canbench.firmware.canopen.nmt_slave import NmtCommand as NmtCommand
@@ -123,20 +124,20 @@ SDO_SIZE_INDICATED = sdo_server.FLAG_SIZE_INDICATED
 
 
 class SdoAbort(enum.IntEnum):
-    """The CiA 301 abort codes a module answers with (values from canopen/sdo_abort.py)."""
+    """The CiA 301 abort codes a module answers with (values from canopen/abort_codes.py)."""
 
-    TIMEOUT = sdo_abort.SDO_PROTOCOL_TIMED_OUT
-    BAD_COMMAND = sdo_abort.COMMAND_SPECIFIER_NOT_VALID
-    WRITE_ONLY = sdo_abort.READ_OF_WRITE_ONLY
-    READ_ONLY = sdo_abort.WRITE_TO_READ_ONLY
-    NO_OBJECT = sdo_abort.OBJECT_DOES_NOT_EXIST
-    LENGTH = sdo_abort.DATA_TYPE_LENGTH_MISMATCH
-    NO_SUBINDEX = sdo_abort.SUB_INDEX_DOES_NOT_EXIST
-    VALUE_RANGE = sdo_abort.VALUE_RANGE_EXCEEDED
-    VALUE_TOO_HIGH = sdo_abort.VALUE_TOO_HIGH
-    VALUE_TOO_LOW = sdo_abort.VALUE_TOO_LOW
-    GENERAL = sdo_abort.GENERAL_ERROR
-    DEVICE_STATE = sdo_abort.CANNOT_TRANSFER_DEVICE_STATE
+    TIMEOUT = abort_codes.SDO_PROTOCOL_TIMED_OUT
+    BAD_COMMAND = abort_codes.COMMAND_SPECIFIER_NOT_VALID
+    WRITE_ONLY = abort_codes.READ_OF_WRITE_ONLY
+    READ_ONLY = abort_codes.WRITE_TO_READ_ONLY
+    NO_OBJECT = abort_codes.OBJECT_DOES_NOT_EXIST
+    LENGTH = abort_codes.DATA_TYPE_LENGTH_MISMATCH
+    NO_SUBINDEX = abort_codes.SUB_INDEX_DOES_NOT_EXIST
+    VALUE_RANGE = abort_codes.VALUE_RANGE_EXCEEDED
+    VALUE_TOO_HIGH = abort_codes.VALUE_TOO_HIGH
+    VALUE_TOO_LOW = abort_codes.VALUE_TOO_LOW
+    GENERAL = abort_codes.GENERAL_ERROR
+    DEVICE_STATE = abort_codes.CANNOT_TRANSFER_DEVICE_STATE
 
 
 def sdo_upload_request(index: int, subindex: int = 0) -> bytes:

@@ -39,6 +39,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -163,7 +164,9 @@ _SECTIONS = {
 def load_edge_roll_params(path: Path | None = None) -> EdgeRollParams:
     """Parameters from the shipped edge_roll.toml (or from `path`)."""
     config = load_config("edge_roll.toml", path)
-    parts = {name: build(cls, section(config, name), name) for name, cls in _SECTIONS.items()}
+    parts: dict[str, Any] = {
+        name: build(cls, section(config, name), name) for name, cls in _SECTIONS.items()
+    }
     return EdgeRollParams(**parts)
 
 
