@@ -52,6 +52,7 @@ class Joints:
         self.squeeze_rad = 0.0
         self.left = 0.0
         self.right = 0.0
+        self.command = algorithm.torques  # what the last step sent to the drives
 
     def run(self, seconds: float, squeeze_rad_s: float, left_s: float, right_s: float) -> None:
         for _ in range(round(seconds / PERIOD_S)):
@@ -68,7 +69,9 @@ class Joints:
         self.squeeze_rad += squeeze_rad_s * PERIOD_S
         self.left += left_s * PERIOD_S
         self.right += right_s * PERIOD_S
-        self.algorithm.step(self.t_s, self.squeeze_rad, round(self.left), round(self.right))
+        self.command = self.algorithm.step(
+            self.t_s, self.squeeze_rad, round(self.left), round(self.right)
+        )
 
 
 def algorithm() -> GraspAlgorithm:
@@ -212,8 +215,12 @@ def test_acquisitive_no_rotation_raises_rollers_to_their_limit_then_holds_firm()
             break
     assert max(t.left_nm for t in seen) == pytest.approx(g.max_roller_nm)
     assert min(t.squeeze_nm for t in seen) >= g.min_squeeze_nm
-    # rollers stalled at their limit: held between the pairs, judged as a squeezing grasp
+    # halted and still for far longer than held_confirm_steps, yet not judged held: nothing
+    # was drawn in (no inward travel), the object may sit on the roller tips, where squeezing
+    # pushes it out. Only rollers stalled at their limit show it held between the pairs.
+    assert alg.cell_counts["A3-d"] > g.held_confirm_steps
     assert alg.grasp_type is GraspType.SQUEEZING
+    assert alg.torques.left_nm == alg.torques.right_nm == pytest.approx(g.max_roller_nm)
     joints.run(g.decision_period_s * (g.firm_confirm_steps + 1), 0.0, 0.0, 0.0)
     assert alg.phase is Phase.FIRM
 
@@ -244,12 +251,42 @@ def test_closing_the_whole_stroke_means_no_object():
     assert alg.torques.squeeze_nm < 0  # opens the hand again
 
 
-def test_acquisitive_grasp_becomes_squeezing_once_drawn_in():
+def test_acquisitive_grasp_becomes_squeezing_once_drawn_in_and_held():
     alg, joints = classified(GraspType.ACQUISITIVE)
-    need_s = CONFIG.grasp.drawn_in_counts / 400.0
+    g = CONFIG.grasp
+    need_s = g.drawn_in_counts / 400.0
     joints.run(need_s + 0.2, -3.0, 400.0, 400.0)  # opening while both rollers draw it in
-    assert alg.grasp_type is GraspType.SQUEEZING
+    joints.run(0.3, 0.0, 400.0, 400.0)  # halted, both still turning inward (cell A3-a)
+    # past drawn_in_counts, but turning rollers are no sign of a held object: they count
+    # inward as well when they slip on a lightly touched object or spin free of a lost one,
+    # and squeezing such an object (cell S1-a) pushes it out
+    assert alg.phase is Phase.ACQUISITIVE
+    # pinned between both roller pairs: the gripper halted, neither roller can turn
+    joints.run_until(lambda: alg.phase is not Phase.ACQUISITIVE, 0.5, 0.0, 0.0, 0.0)
+    assert alg.phase is Phase.SQUEEZING and alg.grasp_type is GraspType.SQUEEZING
     assert alg.classified_as is GraspType.ACQUISITIVE
+    # judged on the held_confirm_steps-th still decision: the ones before were A3-d
+    assert alg.cell_counts.get("A3-d", 0) == g.held_confirm_steps - 1
+    joints.run(g.decision_period_s * (g.firm_confirm_steps + 1), 0.0, 0.0, 0.0)
+    assert alg.phase is Phase.FIRM  # the squeezing table's S3-d: support torques, stop
+
+
+def test_a_roller_running_free_is_trimmed_to_a_slow_speed():
+    # the paper: unloaded rollers turn "with a small and constant angular velocity"; under a
+    # torque command they would race, so the command is trimmed above the speed limit
+    alg, joints = classified(GraspType.ACQUISITIVE)
+    g = CONFIG.grasp
+    limit, gain = g.roller_speed_limit_counts_s, g.roller_speed_gain_nm_s_count
+    joints.run(SETTLE_S, 0.0, 0.5 * limit, 0.0)
+    assert joints.command == alg.torques  # below the limit: the table's torques
+    fast = limit + 4000.0  # 20 counts a SYNC period more than the limit allows
+    joints.step(0.0, fast, -fast)
+    t = alg.torques
+    assert 0.0 < joints.command.left_nm == pytest.approx(t.left_nm - gain * 4000.0)
+    assert joints.command.right_nm == t.right_nm  # driven outward by the object: untouched
+    assert joints.command.squeeze_nm == t.squeeze_nm
+    joints.step(0.0, 10 * fast, 0.0)
+    assert joints.command.left_nm == 0.0  # never an outward torque
 
 
 def test_release_opens_then_idles():

@@ -26,20 +26,23 @@ from canbench.tools.runner import RunOptions, run_scenario
 PEAK_SQUEEZE_NM = 1.4  # QT-0707B peak torque (paper)
 UPPER_ROLLER_TOP_M = 0.065  # plant geometry: upper roller centres at 55 mm, radius 10 mm
 CASES = [
-    (obj, pose)
+    (obj, pose, 0)
     for obj in ("sphere", "poly12", "poly16", "cube", "bar")
     for pose in (
         "inside",
         "outside",
     )
 ]
+# rollers spun free of the object on the tips, their travel was taken for drawn in, and the
+# squeezing grasp that followed pushed the object out
+CASES.append(("poly16", "outside", 4))
 EXPECTED_TYPE = {"inside": "squeezing", "outside": "acquisitive"}
 
 
-@pytest.mark.parametrize(("obj", "pose"), CASES)
-def test_grasp_ends_firm_with_the_object_drawn_in(obj, pose):
+@pytest.mark.parametrize(("obj", "pose", "seed"), CASES)
+def test_grasp_ends_firm_with_the_object_drawn_in(obj, pose, seed):
     summary = run_scenario(
-        RunOptions("gripper", duration_s=4.0, params={"object": obj, "pose": pose})
+        RunOptions("gripper", duration_s=4.0, seed=seed, params={"object": obj, "pose": pose})
     )
     r = summary["result"]
     assert summary["params"]["noise"] is True

@@ -87,6 +87,9 @@ class GraspParams:
     halt_confirm_s: float
     firm_confirm_steps: int
     drawn_in_counts: int
+    held_confirm_steps: int
+    roller_speed_limit_counts_s: float
+    roller_speed_gain_nm_s_count: float
     approach_timeout_s: float
     grasp_timeout_s: float
     release_open_margin_m: float
@@ -123,6 +126,10 @@ class SupervisorConfig:
             raise SupervisorConfigError("grasp: roller torques must be within [0, max_roller]")
         if g.d_tau_nm <= 0 or g.open_squeeze_nm >= 0:
             raise SupervisorConfigError("grasp: d_tau must be > 0 and open_squeeze < 0")
+        if g.held_confirm_steps < 1:
+            raise SupervisorConfigError("grasp: held_confirm_steps must be >= 1")
+        if g.roller_speed_limit_counts_s <= 0 or g.roller_speed_gain_nm_s_count < 0:
+            raise SupervisorConfigError("grasp: need roller speed limit > 0 and its gain >= 0")
 
     @property
     def decision_every_cycles(self) -> int:

@@ -12,10 +12,15 @@ Phases:
   before travelling its whole stroke; closing to the stop means there was no object.
 - SQUEEZING / ACQUISITIVE: apply the initial inward roller torques (squeezing also raises tau_s
   by d_tau), then every decision period look up figure 3 (`decision_table`) with the three
-  directions and apply its torque change. An acquisitive grasp becomes a squeezing one once both
-  rollers have drawn the object in by `drawn_in_counts`, or both stall at their torque limit.
+  directions and apply its torque change. An acquisitive grasp becomes a squeezing one once the
+  object is held (`_held`): after both rollers travelled `drawn_in_counts` inward, the gripper
+  halted with both rollers still for `held_confirm_steps` decisions in a row; or once both
+  rollers stall at their torque limit.
 - FIRM: the table said "support and stop" for `firm_confirm_steps` decisions in a row: support
   torques, the algorithm stops.
+- In every phase the roller torques the drives get are the table's, trimmed when a roller runs
+  inward faster than `roller_speed_limit_counts_s` (`RollerSpeedLimit`): an unloaded roller
+  turns slowly, as the paper asks of its initial torques, instead of racing.
 - RELEASING: rollers off, the squeeze opens the hand to full width, then IDLE.
 - FAILED / FAULT: torques zero with a reason (no object, timeout, a drive lost...).
 """
@@ -75,8 +80,52 @@ class Torques:
 ZERO = Torques()
 
 
+class RollerSpeedLimit:
+    """Trims one roller's inward torque command while the roller runs faster than a limit.
+
+    The paper picks the initial roller torques "slightly higher than necessary to overcome the
+    inertia of the rollers, such that they rotate (when unloaded) with a small and constant
+    angular velocity". A current-mode drive holds a torque, not a speed: a roller that loses its
+    contact runs up to ~60 000 counts/s (30 rev/s, 1.9 m/s at its surface) in half a second and
+    flings the object at the next touch, and a roller slipping on a lightly touched object races
+    the same way. So, as the approach trims tau_s on the closing speed,
+
+        tau_cmd = clamp(tau - k (v - v_limit), 0, tau)   while v > v_limit, else tau
+
+    with v the inward rate between the last two encoder samples (one SYNC apart: an unloaded
+    roller gains over 1000 counts/s per SYNC period, more than the 80 ms direction window,
+    lagging 40 ms, could follow). A roller driven outward by the object is never trimmed.
+    """
+
+    def __init__(self, limit_counts_s: float, gain_nm_s_count: float) -> None:
+        self.limit_counts_s = limit_counts_s
+        self.gain_nm_s_count = gain_nm_s_count
+        self.reset()
+
+    def reset(self) -> None:
+        self.rate_counts_s = 0.0
+        self._last: tuple[float, int] | None = None
+
+    def update(self, now_s: float, counts: int) -> None:
+        """A fresh encoder sample: v = (n - n_last) / (t - t_last)."""
+        last = self._last
+        if last is not None and now_s > last[0]:
+            self.rate_counts_s = (counts - last[1]) / (now_s - last[0])
+        self._last = (now_s, counts)
+
+    def command_nm(self, torque_nm: float) -> float:
+        excess_counts_s = self.rate_counts_s - self.limit_counts_s
+        if excess_counts_s <= 0.0 or torque_nm <= 0.0:
+            return torque_nm
+        return max(0.0, torque_nm - self.gain_nm_s_count * excess_counts_s)
+
+
 class GraspAlgorithm:
-    """The grasp state machine; `step()` once per SYNC cycle with the fresh joint positions."""
+    """The grasp state machine; `step()` once per SYNC cycle with the fresh joint positions.
+
+    `torques` are the algorithm's own (figure 3 changes them); `step()` returns the command for
+    the drives: the same, with each roller's trimmed by its `RollerSpeedLimit`.
+    """
 
     def __init__(
         self,
@@ -90,6 +139,9 @@ class GraspAlgorithm:
         self.mechanics = mechanics
         self.decision_every = decision_every
         self.motion = MotionObserver(motion, sample_period_s)
+        limit, gain = grasp.roller_speed_limit_counts_s, grasp.roller_speed_gain_nm_s_count
+        self.left_speed = RollerSpeedLimit(limit, gain)
+        self.right_speed = RollerSpeedLimit(limit, gain)
         self.phase = Phase.BOOT
         self.reason = Reason.NONE
         self.grasp_type: GraspType | None = None
@@ -108,6 +160,7 @@ class GraspAlgorithm:
         self._seen_closing = False
         self._halted_since_s: float | None = None
         self._firm_streak = 0
+        self._held_streak = 0
         self._acquire_start: tuple[float, float] | None = None
         self._now_s = 0.0
 
@@ -117,6 +170,8 @@ class GraspAlgorithm:
         if self.phase not in (Phase.IDLE, Phase.FAILED, Phase.RELEASING):
             return False
         self.motion.reset()
+        self.left_speed.reset()
+        self.right_speed.reset()
         self.grasp_type = None
         self.classified_as = None
         self.first_touch = None
@@ -128,6 +183,7 @@ class GraspAlgorithm:
         self._seen_closing = False
         self._halted_since_s = None
         self._firm_streak = 0
+        self._held_streak = 0
         self._acquire_start = None
         self.torques = Torques(self.p.tau_s0_nm, 0.0, 0.0)
         self._enter(Phase.APPROACH, Reason.NONE, now_s)
@@ -169,7 +225,7 @@ class GraspAlgorithm:
         left_counts: int | None,
         right_counts: int | None,
     ) -> Torques:
-        """One SYNC cycle: update the directions, advance the phase, return the torques."""
+        """One SYNC cycle: update the directions, advance the phase, return the command."""
         self._now_s = now_s
         self._cycle += 1
         m = self.motion
@@ -178,12 +234,24 @@ class GraspAlgorithm:
             self.width_m = self.mechanics.width_m(squeeze_rad)
         if left_counts is not None:
             m.left.update(now_s, left_counts)
+            self.left_speed.update(now_s, left_counts)
         if right_counts is not None:
             m.right.update(now_s, right_counts)
+            self.right_speed.update(now_s, right_counts)
         handler = _PHASE_STEPS.get(self.phase)
         if handler is not None:
             handler(self, now_s)
-        return self.torques
+        return self.command
+
+    @property
+    def command(self) -> Torques:
+        """The torques for the drives: the algorithm's, rollers trimmed above the speed limit."""
+        t = self.torques
+        return Torques(
+            t.squeeze_nm,
+            self.left_speed.command_nm(t.left_nm),
+            self.right_speed.command_nm(t.right_nm),
+        )
 
     def _directions(self, now_s: float) -> tuple[GripperMotion, RollerMotion, RollerMotion] | None:
         m = self.motion
@@ -262,7 +330,7 @@ class GraspAlgorithm:
             return
         gripper, left, right = directions
         if self.phase is Phase.ACQUISITIVE and (
-            self._drawn_in() or self._rollers_stalled(left, right)
+            self._held(gripper, left, right) or self._rollers_stalled(left, right)
         ):
             self.grasp_type = GraspType.SQUEEZING
             self._enter(Phase.SQUEEZING, Reason.NONE, now_s)
@@ -282,7 +350,23 @@ class GraspAlgorithm:
         self._firm_streak = 0
         self._apply(cell)
 
+    def _held(self, gripper: GripperMotion, left: RollerMotion, right: RollerMotion) -> bool:
+        """The acquisitive grasp holds the object: judge it from here as a squeezing grasp.
+
+        Inward travel alone is no evidence: a roller slipping on a lightly touched object (or
+        spinning free once the contact is lost) counts inward without drawing anything in, and
+        squeezing such an object pushes it out (cell S1-a). An object drawn in between both
+        roller pairs is pinned: each finger's two rollers turn opposite ways, so neither can
+        turn, and the fingers cannot close on it. So: after `drawn_in_counts` of inward travel,
+        the gripper halted and both rollers still for `held_confirm_steps` decisions in a row.
+        """
+        still = left is RollerMotion.STILL and right is RollerMotion.STILL
+        resting = gripper is GripperMotion.HALTS and still
+        self._held_streak = self._held_streak + 1 if resting and self._drawn_in() else 0
+        return self._held_streak >= self.p.held_confirm_steps
+
     def _drawn_in(self) -> bool:
+        """Both rollers turned inward by `drawn_in_counts` since the acquisitive grasp began."""
         start = self._acquire_start
         if start is None:
             return False
