@@ -126,7 +126,7 @@ class SupervisorApp:
     def _fresh_positions(self) -> tuple[float | None, int | None, int | None]:
         """Each joint's position if a new TPDO1 came since the last cycle, else None."""
         d = self.config.drives
-        values = []
+        values: list[int | None] = []
         for node in (d.squeeze_node, d.left_node, d.right_node):
             drive = self.master.drives[node]
             stamp = drive.tpdo1_s
@@ -199,7 +199,7 @@ class SupervisorApp:
                 iterations=g.iterations,
             )
         )
-        t = g.torques
+        t = g.command  # what the drives are sent: figure 3's torques, free rollers trimmed
         self._send(self.host.encode_torques(t.squeeze_nm, t.left_nm, t.right_nm, g.width_m))
 
     def shutdown(self) -> None:
