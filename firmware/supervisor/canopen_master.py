@@ -335,6 +335,7 @@ class CanopenMaster:
 
     def _sdo_send(self, drive: DriveProxy, now_s: float) -> None:
         r = drive.sdo_pending
+        assert r is not None  # _sdo_next and the retry path send only a pending request
         r.attempts += 1
         r.sent_s = now_s
         if r.value is None:
