@@ -5,6 +5,7 @@ The reference run imports the sources straight from this checkout, through a `ca
 of links to the layer folders placed first on the path of a fresh interpreter.
 """
 
+import ast
 import os
 import subprocess
 import sys
@@ -36,6 +37,15 @@ REFERENCE_RUN = (
 )
 
 
+def compiled_sources() -> list[str]:
+    """setup.py's COMPILED list, read without running setup.py."""
+    tree = ast.parse((REPO / "setup.py").read_text())
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and getattr(node.targets[0], "id", None) == "COMPILED":
+            return [ast.literal_eval(element) for element in node.value.elts]
+    raise AssertionError("setup.py has no COMPILED list")
+
+
 def installed_from_this_checkout() -> bool:
     return Path(canbench.plant.kernel.__file__).resolve().is_relative_to(REPO)
 
@@ -49,6 +59,16 @@ def test_the_core_is_compiled_wherever_a_c_compiler_is_installed():
     if which(compiler) is None:
         pytest.skip(f"no C compiler ({compiler}): setup.py installs pure Python")
     assert core_is_compiled(), "setup.py fell back to pure Python: see the pip install log"
+
+
+def test_no_compiled_module_asks_dataclasses_for_slots():
+    # mypyc's native classes are slotted already; dataclass(slots=True) then builds a second
+    # class over the native one, and freeing its instances corrupted the heap (a segfault in
+    # the fault matrix, in the GripperTorques command's Torques)
+    sources = compiled_sources()
+    assert len(sources) > 40
+    offenders = [path for path in sources if "slots=True" in (REPO / path).read_text()]
+    assert not offenders
 
 
 @pytest.mark.parametrize("bench", sorted(RUNS))

@@ -52,7 +52,7 @@ class HeartbeatProducer:
                 self._next_s = now_s + self.period_s
 
 
-@dataclass(slots=True)
+@dataclass
 class _Watch:
     node_id: int
     timeout_s: float

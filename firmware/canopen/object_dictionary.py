@@ -46,7 +46,7 @@ class EdsError(ValueError):
     """An EDS the device cannot run: unreadable, or an entry of an unsupported data type."""
 
 
-@dataclass(slots=True)
+@dataclass
 class Entry:
     """One (index, sub-index) of the dictionary with its live value."""
 

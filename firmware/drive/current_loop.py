@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from canbench.firmware.drive.config import DriveConfig
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True)
 class CurrentLoopParams:
     kp_v_per_a: float
     ki_step_v_per_a: float  # Ki * T

@@ -54,7 +54,7 @@ class Hal:
         ]
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True)
 class ResetRecord:
     time_s: float
     reason: str

@@ -43,7 +43,7 @@ class Action(Enum):
     IMPOSSIBLE = "impossible"  # ruled out by the paper
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True)
 class Cell:
     name: str
     action: Action

@@ -71,7 +71,7 @@ class Side(Enum):
     RIGHT = "right"
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True)
 class Torques:
     squeeze_nm: float = 0.0
     left_nm: float = 0.0

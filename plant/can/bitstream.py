@@ -95,7 +95,7 @@ class FrameError(ValueError):
     """A frame that cannot exist on a CAN bus (bad id, length, DLC or flag combination)."""
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True)
 class FrameBits:
     """Bits one frame occupies on the wire, SOF through the 3-bit intermission."""
 

@@ -31,7 +31,7 @@ class TxQueueFull(can.CanOperationError):
     """The software TX queue is full (SocketCAN answers ENOBUFS)."""
 
 
-@dataclass(slots=True)
+@dataclass
 class TxRequest:
     """A frame waiting for, or taking part in, arbitration."""
 
@@ -45,7 +45,7 @@ class TxRequest:
     not_before_ns: int = -1
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True)
 class AcceptanceFilter:
     can_id: int
     can_mask: int

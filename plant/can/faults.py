@@ -32,7 +32,7 @@ class FaultKind(Enum):
     DELAY = "delay"
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True)
 class FrameSelector:
     """Which frames a fault applies to. Every field narrows the selection."""
 
@@ -57,7 +57,7 @@ class FrameSelector:
         return self.start_s <= now_s < self.end_s
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True)
 class FrameFault:
     kind: FaultKind
     selector: FrameSelector = FrameSelector()
@@ -72,7 +72,7 @@ class FrameFault:
             raise ValueError("max_count must be at least 1")
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True)
 class Verdict:
     """What the fault rules decided for one transmission attempt."""
 

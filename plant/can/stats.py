@@ -16,7 +16,7 @@ from canbench.plant.can.wire import CanWire, WireEvent, WireEventKind
 from canbench.plant.kernel import NS_PER_S
 
 
-@dataclass(slots=True)
+@dataclass
 class LatencyStats:
     count: int = 0
     total_ns: int = 0
@@ -35,7 +35,7 @@ class LatencyStats:
         return self.total_ns / self.count if self.count else 0.0
 
 
-@dataclass(slots=True)
+@dataclass
 class BusStatistics:
     """Attach with `BusStatistics.attach(wire)`; read the fields at any time."""
 

@@ -43,7 +43,7 @@ class WireEventKind(Enum):
     ERROR = "error"
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True)
 class WireEvent:
     """What a tap sees: a completed frame or an error frame, with its timing."""
 

@@ -43,7 +43,7 @@ from scipy.linalg import expm
 from canbench.plant.motors.params import DcMotorParams
 
 
-@dataclass(slots=True)
+@dataclass
 class DcMotorState:
     """Explicit motor state; `speed_rad_s == 0.0` exactly means the rotor is stuck (stiction)."""
 
@@ -52,7 +52,7 @@ class DcMotorState:
     angle_rad: float = 0.0
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True)
 class _Discretisation:
     phi: tuple[tuple[float, ...], ...]  # 3 x 3
     gamma: tuple[tuple[float, ...], ...]  # 3 x 2
