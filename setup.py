@@ -6,9 +6,9 @@ hil_tests/pytest_plugin/); installed, each becomes a subpackage of `canbench` so
 names such as `tools` cannot clash with other distributions. Metadata lives in pyproject.toml.
 
 Compiling: the modules in `COMPILED` run on every tick of every bench (kernel, wire, MCU
-runtime, drive firmware, motors, sensors). mypyc turns the same type-annotated sources into C
-extensions, installed beside the .py files, which stay the reference; a bench runs about 2x
-faster and bit-identically (hil_tests/test_determinism.py compares against the sources). The
+runtime, firmware, motors, sensors, plants). mypyc turns the same type-annotated sources into C
+extensions, installed beside the .py files, which stay the reference; a bench runs 2-4x faster
+and bit-identically (hil_tests/test_compiled_core.py compares against the sources). The
 build falls back to pure Python, with a warning, when mypyc or a working C compiler is missing,
 for editable installs (a stale extension would shadow edited sources), or with CANBENCH_PURE=1.
 """
