@@ -1,5 +1,6 @@
-"""The compiled core (setup.py builds the hot path with mypyc) is in use where it can be, and
-it runs exactly like the Python sources it is built from: same seed, same bytes in the log.
+"""The compiled core (CANBENCH_COMPILE=1 pip install . builds the hot path with mypyc) is in
+use when asked for, and it runs exactly like the Python sources it is built from: same seed,
+same bytes in the log.
 
 The reference run imports the sources straight from this checkout, through a `canbench` tree
 of links to the layer folders placed first on the path of a fresh interpreter.
@@ -50,9 +51,9 @@ def installed_from_this_checkout() -> bool:
     return Path(canbench.plant.kernel.__file__).resolve().is_relative_to(REPO)
 
 
-def test_the_core_is_compiled_wherever_a_c_compiler_is_installed():
-    if os.environ.get("CANBENCH_PURE") == "1":
-        pytest.skip("CANBENCH_PURE=1 asked for a pure-Python install")
+def test_the_core_is_compiled_when_asked_and_a_c_compiler_is_installed():
+    if os.environ.get("CANBENCH_COMPILE") != "1":
+        pytest.skip("a default install is pure Python (CANBENCH_COMPILE=1 compiles)")
     if installed_from_this_checkout():
         pytest.skip("an editable install runs the sources (setup.py compiles none)")
     compiler = (sysconfig.get_config_var("CC") or "cc").split()[0]
