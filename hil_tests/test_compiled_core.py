@@ -62,13 +62,17 @@ def test_the_core_is_compiled_when_asked_and_a_c_compiler_is_installed():
     assert core_is_compiled(), "setup.py fell back to pure Python: see the pip install log"
 
 
-def test_no_compiled_module_asks_dataclasses_for_slots():
-    # mypyc's native classes are slotted already; dataclass(slots=True) then builds a second
-    # class over the native one, and freeing its instances corrupted the heap (a segfault in
-    # the fault matrix, in the GripperTorques command's Torques)
+def test_no_compiled_module_declares_slots():
+    # mypyc's native classes are slotted already. Declaring slots as well, by __slots__ or by
+    # dataclass(slots=True), corrupted the heap: the garbage collector crashed freeing an
+    # EventHandle, in one full test run in two
     sources = compiled_sources()
     assert len(sources) > 40
-    offenders = [path for path in sources if "slots=True" in (REPO / path).read_text()]
+    offenders = [
+        path
+        for path in sources
+        if "slots=True" in (text := (REPO / path).read_text()) or "__slots__ =" in text
+    ]
     assert not offenders
 
 

@@ -44,8 +44,6 @@ _TIME, _PRIORITY, _SEQ, _CALLBACK = range(4)
 class EventHandle:
     """What `call_at` returns: lets the caller cancel a pending event."""
 
-    __slots__ = ("_entry",)
-
     def __init__(self, entry: list) -> None:
         self._entry = entry
 

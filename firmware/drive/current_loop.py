@@ -46,19 +46,6 @@ class CurrentLoopParams:
 
 
 class CurrentLoop:
-    __slots__ = (
-        "_kp",
-        "_ki_t",
-        "_r",
-        "_ke",
-        "_vmax",
-        "_a",
-        "_expected_from_ref",
-        "_last_i",
-        "integral_v",
-        "saturated",
-    )
-
     def __init__(self, params: CurrentLoopParams) -> None:
         self._kp = params.kp_v_per_a
         self._ki_t = params.ki_step_v_per_a

@@ -62,8 +62,6 @@ def steady_state_gain(kf: KalmanFilter) -> tuple[float, float]:
 
 
 class ConstantVelocityKalman:
-    __slots__ = ("_t", "_k0", "_k1", "_kf", "position_rad", "speed_rad_s", "initialised")
-
     def __init__(self, period_s: float, q_rad2_s3: float, noise_rad: float, full: bool) -> None:
         self._t = period_s
         self._k0, self._k1 = steady_gain_of(period_s, q_rad2_s3, noise_rad)
@@ -109,8 +107,6 @@ class PotAngleSensor:
     (open wiper, dead band, mis-adjusted pot) is not a position: `read()` returns None for it.
     """
 
-    __slots__ = ("_adc", "_scale", "_offset", "_vmin", "_vmax", "volts")
-
     def __init__(self, adc: AdcChannel, config: DriveConfig) -> None:
         travel = math.radians(config.pot_travel_deg)
         track_start = 0.5 * (2.0 * math.pi - travel)
@@ -132,8 +128,6 @@ class PotAngleSensor:
 
 class EncoderAngleSensor:
     """Motor angle from the x4 decoder count (unity gear between motor and encoder roller)."""
-
-    __slots__ = ("_qdec", "_rad_per_count", "_polarity", "count")
 
     def __init__(self, qdec: QuadratureDecoder, config: DriveConfig) -> None:
         self._qdec = qdec

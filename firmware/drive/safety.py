@@ -63,21 +63,6 @@ class Fault(enum.Enum):
 class CurrentChecks:
     """The fast-loop checks on one current sample (a few comparisons per tick)."""
 
-    __slots__ = (
-        "_limit",
-        "_high",
-        "_rail_low",
-        "_rail_high",
-        "_n_sat",
-        "_n_oc",
-        "_n_stuck",
-        "_oc",
-        "_rail",
-        "_same",
-        "_last_counts",
-        "_last_abs_a",
-    )
-
     def __init__(self, config: DriveConfig, full_scale_counts: int) -> None:
         self._limit = config.over_current_a
         self._high = HIGH_CURRENT_FRACTION * config.over_current_a
@@ -141,19 +126,6 @@ class PotCheck:
     An invalid reading breaks the chain (it is no position), it does not count as a hit.
     """
 
-    __slots__ = (
-        "_debounce_s",
-        "_step_v",
-        "_window",
-        "_hits_to_trip",
-        "_invalid_since_s",
-        "_v1",
-        "_v2",
-        "_chain",
-        "_n",
-        "_hits",
-    )
-
     def __init__(self, config: DriveConfig) -> None:
         self._debounce_s = config.pot_fault_debounce_s
         self._step_v = config.pot_noise_step_v
@@ -211,21 +183,6 @@ class EncoderCheck:
       edges lost at speed is caught (the fault spec's 50 % within three windows), a tenth is not.
       Below the floor, or with a held rotor, nothing is compared: no edges are expected.
     """
-
-    __slots__ = (
-        "_ticks",
-        "_inv_ke",
-        "_floor",
-        "_tol_r",
-        "_keep",
-        "_rad_s_per_count",
-        "_windows_to_trip",
-        "sum_emf_v",
-        "sum_abs_i_a",
-        "samples",
-        "_count0",
-        "_short_windows",
-    )
 
     def __init__(self, config: DriveConfig) -> None:
         self._ticks = max(1, round(config.encoder_check_window_s * config.fast_loop_hz))

@@ -32,8 +32,6 @@ class ErrorState(Enum):
 class ErrorCounters:
     """TEC, REC and the state they imply; the wire reports events, this class keeps score."""
 
-    __slots__ = ("tec", "rec", "bus_off", "recovery_sequences_seen")
-
     def __init__(self) -> None:
         self.tec = 0
         self.rec = 0

@@ -17,8 +17,6 @@ BLOCK_SAMPLES = 1024
 class NormalStream:
     """`draw()` returns the next standard-normal sample of `rng`."""
 
-    __slots__ = ("_rng", "_block")
-
     def __init__(self, rng: np.random.Generator) -> None:
         self._rng = rng
         self._block: list[float] = []  # the next samples, last one first (list.pop is O(1))
