@@ -9,8 +9,9 @@ Compiling, on request (CANBENCH_COMPILE=1): the modules in `COMPILED` run on eve
 every bench (kernel, wire, MCU runtime, firmware, motors, sensors, plants). mypyc turns the same
 type-annotated sources into C extensions, installed beside the .py files, which stay the
 reference; a bench runs 2-4x faster and bit-identically (hil_tests/test_compiled_core.py
-compares against the sources). It is experimental: one full test run in several still ends in a
-segfault (heap corruption not yet traced), so the default install is pure Python. The build
+compares against the sources). It is experimental: full test runs on it segfaulted until
+declared slots were removed from the compiled modules, and it stays off by default until it has
+run long enough without a crash. The build
 also falls back to pure Python, with a warning, when mypyc or a working C compiler is missing,
 and for editable installs (a stale extension would shadow edited sources).
 """
