@@ -21,13 +21,6 @@ from canbench.tools.build_info import core_is_compiled
 from canbench.tools.runner import RunOptions, run_scenario
 
 REPO = Path(__file__).resolve().parents[1]
-LAYERS = {
-    "firmware": "firmware",
-    "plant": "plant",
-    "busdrivers": "busdrivers",
-    "tools": "tools",
-    "pytest_plugin": "hil_tests/pytest_plugin",
-}
 RUNS = {"gripper": 1.5, "edge-roll": 0.4, "whole-arm": 0.3}
 REFERENCE_RUN = (
     "import sys; from pathlib import Path;"
@@ -38,13 +31,13 @@ REFERENCE_RUN = (
 )
 
 
-def compiled_sources() -> list[str]:
-    """setup.py's COMPILED list, read without running setup.py."""
+def setup_constant(name: str):
+    """A literal constant of setup.py (LAYERS, COMPILED), read without running setup.py."""
     tree = ast.parse((REPO / "setup.py").read_text())
     for node in tree.body:
-        if isinstance(node, ast.Assign) and getattr(node.targets[0], "id", None) == "COMPILED":
-            return [ast.literal_eval(element) for element in node.value.elts]
-    raise AssertionError("setup.py has no COMPILED list")
+        if isinstance(node, ast.Assign) and getattr(node.targets[0], "id", None) == name:
+            return ast.literal_eval(node.value)
+    raise AssertionError(f"setup.py has no {name}")
 
 
 def installed_from_this_checkout() -> bool:
@@ -66,7 +59,7 @@ def test_no_compiled_module_declares_slots():
     # mypyc's native classes are slotted already. Declaring slots as well, by __slots__ or by
     # dataclass(slots=True), corrupted the heap: the garbage collector crashed freeing an
     # EventHandle, in one full test run in two
-    sources = compiled_sources()
+    sources = setup_constant("COMPILED")
     assert len(sources) > 40
     offenders = [
         path
@@ -82,8 +75,10 @@ def test_the_compiled_core_writes_the_same_log_as_the_sources(tmp_path, bench):
         pytest.skip("the core is not compiled here: the sources are what runs")
     tree = tmp_path / "sources" / "canbench"
     tree.mkdir(parents=True)
-    for name, folder in LAYERS.items():
-        (tree / name).symlink_to(REPO / folder, target_is_directory=True)
+    for package, folder in setup_constant("LAYERS").items():  # "canbench.plant": "plant"
+        (tree / package.removeprefix("canbench.")).symlink_to(
+            REPO / folder, target_is_directory=True
+        )
     duration_s = RUNS[bench]
     reference = tmp_path / "sources.log"
     env = {**os.environ, "PYTHONPATH": str(tree.parent), "PYTHONDONTWRITEBYTECODE": "1"}
