@@ -53,6 +53,7 @@ COMPILED = [
     "plant/sensors/noise.py",
     "plant/sensors/potentiometer.py",
     "plant/gripper/config.py",
+    "plant/gripper/body_batch.py",
     "plant/gripper/mechanics.py",
     "plant/gripper/plant.py",
     "plant/ckbot/current_sense.py",

@@ -52,6 +52,7 @@ from dataclasses import dataclass
 import pymunk
 from pymunk._chipmunk import lib as _chipmunk
 
+from canbench.plant.gripper.body_batch import BodyBatch
 from canbench.plant.gripper.config import GripperConfig
 from canbench.plant.gripper.objects import ObjectSpec
 from canbench.plant.motors import DcMotor
@@ -116,21 +117,27 @@ class GripperMechanics:
         self.right_rollers = self._add_rollers(self.right_finger, +1.0, "right")
         self._add_palm()
         self.object_body = self._add_object(obj) if obj is not None else None
-        # The coupling reads and writes a dozen body values per step. pymunk's properties wrap
-        # the chipmunk accessors in a Vec2d and a Python __setattr__ layer (about 1.5 us each);
-        # the step calls those same accessors on the bodies' chipmunk handles instead.
-        self._left_cp = self.left_finger._body
-        self._right_cp = self.right_finger._body
         self._two_r = 2.0 * self._pinion_m
         self._squeeze_b = config.squeeze_motor.viscous_friction_nm_s_rad
-        self._roller_drives = tuple(
-            (motor, pair.lower._body, pair.inward_sign, pair.inertia_kg_m2)
-            for motor, pair in (
-                (self.left_motor, self.left_rollers),
-                (self.right_motor, self.right_rollers),
-            )
-        )
         self._roller_b = config.roller_motor.viscous_friction_nm_s_rad
+        # pymunk's Space.step wraps cpSpaceStep in bookkeeping for callbacks and for bodies
+        # added or removed mid-step (about 2 us a call); this space has neither, and the batch
+        # below refuses a change of its bodies
+        self._cp_space = self.space._space
+        # the bodies the motors drive, by index: 0, 1 the fingers, 2, 3 the lower rollers
+        self._batch = BodyBatch(
+            self.space,
+            (
+                self.left_finger,
+                self.right_finger,
+                self.left_rollers.lower,
+                self.right_rollers.lower,
+            ),
+        )
+        self._roller_drives = (
+            (self.left_motor, 2, self.left_rollers.inward_sign, self.left_rollers.inertia_kg_m2),
+            (self.right_motor, 3, self.right_rollers.inward_sign, self.right_rollers.inertia_kg_m2),
+        )
 
     # -- construction ----------------------------------------------------------------------------
     def _add_finger(self, side: float, finger_y: float) -> pymunk.Body:
@@ -241,33 +248,34 @@ class GripperMechanics:
             self._substep(h, squeeze_v, left_v, right_v)
 
     def _substep(self, h: float, squeeze_v: float, left_v: float, right_v: float) -> None:
-        cp, left, right, two_r = _chipmunk, self._left_cp, self._right_cp, self._two_r
+        batch, two_r = self._batch, self._two_r
         # 1.-2. squeeze: closing speed w = (v_left - v_right) / (2 r); the motor current
         # advances over h with w held (DcMotor.couple)
-        w = (cp.cpBodyGetVelocity(left).x - cp.cpBodyGetVelocity(right).x) / two_r
+        w = (batch.velocity_x(0) - batch.velocity_x(1)) / two_r
         a, c_e = self.squeeze_motor.couple(squeeze_v, w, h)
         force = _drive_torque_nm(a, c_e + self._squeeze_b, w, self._squeeze_inertia, h) / two_r
-        cp.cpBodySetForce(left, (force, 0.0))
-        cp.cpBodySetForce(right, (-force, 0.0))
+        batch.set_force_x(0, force)
+        batch.set_force_x(1, -force)
         roller_b = self._roller_b
-        for (motor, lower, sign, inertia), volts in zip(
+        for (motor, body, sign, inertia), volts in zip(
             self._roller_drives, (left_v, right_v), strict=True
         ):
-            w = sign * cp.cpBodyGetAngularVelocity(lower)
+            w = sign * batch.angular_velocity(body)
             a, c_e = motor.couple(volts, w, h)
-            cp.cpBodySetTorque(lower, sign * _drive_torque_nm(a, c_e + roller_b, w, inertia, h))
+            batch.set_torque(body, sign * _drive_torque_nm(a, c_e + roller_b, w, inertia, h))
+        batch.write_forces()
         # 4. pymunk
-        self.space.step(h)
+        _chipmunk.cpSpaceStep(self._cp_space, h)
         # 5. read the mechanism back into the motors
+        batch.read()
         x_open = self._x_open_m
         self.squeeze_motor.set_mechanical_state(
-            (cp.cpBodyGetVelocity(left).x - cp.cpBodyGetVelocity(right).x) / two_r,
-            (x_open - cp.cpBodyGetPosition(right).x + x_open + cp.cpBodyGetPosition(left).x)
-            / two_r,
+            (batch.velocity_x(0) - batch.velocity_x(1)) / two_r,
+            (x_open - batch.position_x(1) + x_open + batch.position_x(0)) / two_r,
         )
-        for motor, lower, sign, _ in self._roller_drives:
+        for motor, body, sign, _ in self._roller_drives:
             motor.set_mechanical_state(
-                sign * cp.cpBodyGetAngularVelocity(lower), sign * cp.cpBodyGetAngle(lower)
+                sign * batch.angular_velocity(body), sign * batch.angle(body)
             )
 
     # -- ground truth ----------------------------------------------------------------------------
