@@ -5,6 +5,7 @@ the axial error bounded; with steering off the object slides out after about 10 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import cantools
 import pytest
@@ -16,6 +17,7 @@ from canbench.plant.world import World
 from canbench.tools.benches.edge_roll import ARM_ID, LEFT_ID, RIGHT_ID, EdgeRollBench
 from canbench.tools.runner import RunOptions, run_scenario
 
+REPO_ROOT = Path(__file__).resolve().parents[1]
 PAPER_DISTANCE_M = 15.9
 GRASP_LOST_M = 0.010  # h leaves [0.12, 0.14] m
 ARM_LIMIT_DEG = 17.0
@@ -105,7 +107,7 @@ def test_the_loop_runs_over_can(steering_on):
 
 def test_frames_decode_with_the_dbc(steering_on):
     _, _, frames, _ = steering_on
-    db = cantools.database.load_file("firmware/canbench.dbc")
+    db = cantools.database.load_file(REPO_ROOT / "firmware" / "canbench.dbc")
     mocap = next(m for m in frames if m.arbitration_id == MOCAP_ID)
     decoded = db.decode_message(MOCAP_ID, bytes(mocap.data))
     assert decoded["H"] == pytest.approx(0.13, abs=0.003) and decoded["Tracked"] == 1
