@@ -5,15 +5,13 @@ The folders stay at the top level of the repository (firmware/, plant/, busdrive
 hil_tests/pytest_plugin/); installed, each becomes a subpackage of `canbench` so that generic
 names such as `tools` cannot clash with other distributions. Metadata lives in pyproject.toml.
 
-Compiling, on request (CANBENCH_COMPILE=1): the modules in `COMPILED` run on every tick of
-every bench (kernel, wire, MCU runtime, firmware, motors, sensors, plants). mypyc turns the same
-type-annotated sources into C extensions, installed beside the .py files, which stay the
-reference; a bench runs 2-4x faster and bit-identically (hil_tests/test_compiled_core.py
-compares against the sources). It is experimental: full test runs on it segfaulted until
-declared slots were removed from the compiled modules, and it stays off by default until it has
-run long enough without a crash. The build
-also falls back to pure Python, with a warning, when mypyc or a working C compiler is missing,
-and for editable installs (a stale extension would shadow edited sources).
+Compiling, by default: the modules in `COMPILED` run on every tick of every bench (kernel,
+wire, MCU runtime, firmware, motors, sensors, plants). mypyc turns the same type-annotated
+sources into C extensions, installed beside the .py files, which stay the reference; a bench runs
+about 3x faster and bit-identically (hil_tests/test_compiled_core.py compares against the
+sources). CANBENCH_PURE=1 installs pure Python. The build also falls back to pure Python, with a
+warning, when mypyc or a working C compiler is missing, and for editable installs (a stale
+extension would shadow edited sources).
 """
 
 import os
@@ -156,7 +154,7 @@ def c_compiler_works() -> bool:
 
 def compiled_extensions() -> list:
     """mypyc extensions for COMPILED, or [] (pure Python) with the reason as a warning."""
-    if os.environ.get("CANBENCH_COMPILE") != "1":
+    if os.environ.get("CANBENCH_PURE") == "1":
         return []
     if "editable_wheel" in sys.argv or "develop" in sys.argv:
         return []

@@ -1,6 +1,6 @@
-"""The compiled core (CANBENCH_COMPILE=1 pip install . builds the hot path with mypyc) is in
-use when asked for, and it runs exactly like the Python sources it is built from: same seed,
-same bytes in the log.
+"""The compiled core (`pip install .` builds the hot path with mypyc unless CANBENCH_PURE=1) is
+in use where it can be built, and it runs exactly like the Python sources it is built from:
+same seed, same bytes in the log.
 
 The reference run imports the sources straight from this checkout, through a `canbench` tree
 of links to the layer folders placed first on the path of a fresh interpreter.
@@ -44,15 +44,18 @@ def installed_from_this_checkout() -> bool:
     return Path(canbench.plant.kernel.__file__).resolve().is_relative_to(REPO)
 
 
-def test_the_core_is_compiled_when_asked_and_a_c_compiler_is_installed():
-    if os.environ.get("CANBENCH_COMPILE") != "1":
-        pytest.skip("a default install is pure Python (CANBENCH_COMPILE=1 compiles)")
+def test_the_core_is_compiled_unless_asked_not_to_and_a_c_compiler_is_installed():
+    if os.environ.get("CANBENCH_PURE") == "1":
+        pytest.skip("CANBENCH_PURE=1 installs pure Python")
     if installed_from_this_checkout():
         pytest.skip("an editable install runs the sources (setup.py compiles none)")
     compiler = (sysconfig.get_config_var("CC") or "cc").split()[0]
     if which(compiler) is None:
         pytest.skip(f"no C compiler ({compiler}): setup.py installs pure Python")
-    assert core_is_compiled(), "setup.py fell back to pure Python: see the pip install log"
+    assert core_is_compiled(), (
+        "setup.py fell back to pure Python: see the pip install log (or set CANBENCH_PURE=1 "
+        "here too if it was installed pure on purpose)"
+    )
 
 
 def test_no_compiled_module_declares_slots():

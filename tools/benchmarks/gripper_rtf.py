@@ -10,7 +10,7 @@ wire (arbitration, exact stuffed bit length, delivery through each controller's 
 prints the real-time factor (simulated seconds per wall second) for a grasp-and-hold run and,
 with --profile N, the top N functions by cumulative time under cProfile (the profile itself
 slows the run; its RTF is not the figure). cProfile sees only Python frames: profile a
-pure-Python install (the default) to see inside the core.
+pure-Python install (`CANBENCH_PURE=1 pip install .`) to see inside the core.
 """
 
 from __future__ import annotations
