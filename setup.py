@@ -42,6 +42,7 @@ COMPILED = [
     "plant/can/crc.py",
     "plant/can/fault_confinement.py",
     "plant/can/faults.py",
+    "plant/can/message.py",
     "plant/can/stats.py",
     "plant/can/wire.py",
     "plant/motors/dc_motor.py",

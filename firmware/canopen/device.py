@@ -27,6 +27,7 @@ from canbench.firmware.canopen.object_dictionary import ObjectDictionary
 from canbench.firmware.canopen.pdo import COB_ID_MASK_11BIT, Rpdo, Tpdo, build_pdos
 from canbench.firmware.canopen.sdo_abort import CANNOT_TRANSFER_DEVICE_STATE, SdoAbort
 from canbench.firmware.canopen.sdo_server import SdoServer
+from canbench.firmware.runtime.hal.can import data_frame
 from canbench.firmware.runtime.mcu import Mcu
 
 DEVICE_TYPE = 0x1000
@@ -222,9 +223,7 @@ class CanopenDevice:
 
     # -- services' outputs ----------------------------------------------------------------------
     def _send(self, arbitration_id: int, data: bytes) -> bool:
-        ok = self._can.send(
-            can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
-        )
+        ok = self._can.send(data_frame(arbitration_id, data))
         if not ok:
             self.tx_failed += 1
         return ok

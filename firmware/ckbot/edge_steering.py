@@ -26,6 +26,7 @@ import can
 
 from canbench.firmware.ckbot.config import EdgeSteeringParams, load_firmware_params
 from canbench.firmware.ckbot.protocol import COMMAND_BASE, check_node_id, position_command
+from canbench.firmware.runtime.hal.can import data_frame
 from canbench.firmware.runtime.mcu import Mcu
 
 MOCAP_ID = 0x050
@@ -111,9 +112,7 @@ class EdgeSteeringApp:
         self.samples += 1
 
     def _send(self, arbitration_id: int, data: bytes) -> None:
-        self.mcu.can.send(
-            can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
-        )
+        self.mcu.can.send(data_frame(arbitration_id, data))
 
     def shutdown(self) -> None:
         """Nothing to release: the integral is RAM and goes with the reset."""

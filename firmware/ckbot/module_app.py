@@ -68,6 +68,7 @@ from canbench.firmware.ckbot.protocol import (
     check_node_id,
     emcy_payload,
 )
+from canbench.firmware.runtime.hal.can import data_frame
 from canbench.firmware.runtime.mcu import Mcu
 from canbench.firmware.runtime.task import FirmwareTask
 
@@ -294,8 +295,7 @@ class CkbotModuleApp:
 
     # -- sending ------------------------------------------------------------------------------
     def _send(self, base: int, data: bytes) -> bool:
-        msg = can.Message(arbitration_id=base + self.node_id, data=data, is_extended_id=False)
-        return self.mcu.can.send(msg)
+        return self.mcu.can.send(data_frame(base + self.node_id, data))
 
     def _emcy(self, code: EmcyCode, detail: bytes) -> None:
         register = ERROR_REGISTER_GENERIC if self.errors & POT_FAULTS else 0

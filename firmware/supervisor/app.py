@@ -20,8 +20,9 @@ from __future__ import annotations
 
 from canbench.firmware.canopen.cob_id import HEARTBEAT_BASE
 from canbench.firmware.canopen.nmt_slave import NmtState
+from canbench.firmware.runtime.hal.can import data_frame
 from canbench.firmware.runtime.mcu import Mcu
-from canbench.firmware.supervisor.canopen_master import CanopenMaster, MasterEvent, frame
+from canbench.firmware.supervisor.canopen_master import CanopenMaster, MasterEvent
 from canbench.firmware.supervisor.config import SupervisorConfig, load_supervisor_config
 from canbench.firmware.supervisor.decision_table import GraspType
 from canbench.firmware.supervisor.grasp import GraspAlgorithm, Phase, Reason, Torques
@@ -87,7 +88,9 @@ class SupervisorApp:
         return False
 
     def _heartbeat(self) -> None:
-        self._send(frame(HEARTBEAT_BASE + self.config.bus.node_id, bytes([NmtState.OPERATIONAL])))
+        self._send(
+            data_frame(HEARTBEAT_BASE + self.config.bus.node_id, bytes([NmtState.OPERATIONAL]))
+        )
 
     def _receive(self, now_s: float) -> None:
         for msg in self.mcu.can.drain():

@@ -44,6 +44,7 @@ from canbench.firmware.canopen.cob_id import (
     node_of,
 )
 from canbench.firmware.canopen.nmt_slave import NMT_ALL_NODES, NmtCommand, NmtState
+from canbench.firmware.runtime.hal.can import data_frame
 from canbench.firmware.supervisor.config import BusParams
 
 # -- CiA 402 objects and words ------------------------------------------------------------------
@@ -343,7 +344,7 @@ class CanopenMaster:
         else:
             value = r.value.to_bytes(r.size, "little", signed=r.signed).ljust(4, b"\0")
             payload = SDO_HEADER.pack(CCS_DOWNLOAD_EXPEDITED[r.size], r.index, r.subindex) + value
-        self.send(frame(SDO_RX_BASE + drive.node_id, payload))
+        self.send(data_frame(SDO_RX_BASE + drive.node_id, payload))
 
     def _sdo_failed(self, drive: DriveProxy, why: str) -> None:
         drive.sdo_pending = None
@@ -402,7 +403,7 @@ class CanopenMaster:
         return all(d.phase is DrivePhase.ENABLED and d.enabled for d in self.drives.values())
 
     def sync(self) -> None:
-        self.send(frame(SYNC, b""))
+        self.send(data_frame(SYNC, b""))
 
     def send_targets(self, torques_nm: dict[int, float]) -> None:
         """RPDO1 to every started drive: the controlword its state needs, and its torque."""
@@ -415,7 +416,7 @@ class CanopenMaster:
             permille = 0
             if controlword == CW_ENABLE_OPERATION and drive.enabled:
                 permille = self.permille(drive, torques_nm.get(node, 0.0))
-            self.send(frame(RPDO1_BASE + node, RPDO1.pack(controlword, permille)))
+            self.send(data_frame(RPDO1_BASE + node, RPDO1.pack(controlword, permille)))
 
     def _controlword(self, drive: DriveProxy) -> int:
         if not self.enable_wanted:
@@ -451,11 +452,7 @@ class CanopenMaster:
         self.enable_wanted = True
 
     def _nmt(self, command: NmtCommand, node: int) -> None:
-        self.send(frame(NMT, NMT_FRAME.pack(command, node)))
-
-
-def frame(cob_id: int, data: bytes) -> can.Message:
-    return can.Message(arbitration_id=cob_id, data=data, is_extended_id=False, check=False)
+        self.send(data_frame(NMT, NMT_FRAME.pack(command, node)))
 
 
 _HANDLERS = {

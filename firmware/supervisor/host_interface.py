@@ -23,6 +23,8 @@ import can
 import cantools
 from cantools.database.can import Database
 
+from canbench.firmware.runtime.hal.can import data_frame
+
 GRIPPER_COMMAND_ID = 0x6F0
 GRIPPER_STATUS_ID = 0x6F1
 GRIPPER_TORQUES_ID = 0x6F2
@@ -130,7 +132,7 @@ class HostInterface:
             },
             scaling=False,
         )
-        return _frame(GRIPPER_STATUS_ID, data)
+        return data_frame(GRIPPER_STATUS_ID, data)
 
     def encode_torques(
         self, squeeze_nm: float, left_nm: float, right_nm: float, width_m: float | None
@@ -145,7 +147,7 @@ class HostInterface:
             },
             scaling=False,
         )
-        return _frame(GRIPPER_TORQUES_ID, data)
+        return data_frame(GRIPPER_TORQUES_ID, data)
 
     def decode_status(self, data: bytes) -> dict[str, int]:
         return self._status.decode(data, decode_choices=False, scaling=False)
@@ -156,7 +158,3 @@ class HostInterface:
 
 def _i16(value: float) -> int:
     return max(I16_MIN, min(I16_MAX, round(value)))
-
-
-def _frame(cob_id: int, data: bytes) -> can.Message:
-    return can.Message(arbitration_id=cob_id, data=data, is_extended_id=False, check=False)

@@ -29,6 +29,7 @@ from canbench.plant.can.fault_confinement import (
     ErrorState,
 )
 from canbench.plant.can.faults import WireFaults
+from canbench.plant.can.message import received_copy
 from canbench.plant.kernel import NS_PER_S, PRIORITY_WIRE, EventHandle, Kernel
 
 #: SocketCAN error-frame class bits (linux/can/error.h) used for the error frames the wire logs.
@@ -211,18 +212,16 @@ class CanWire:
             if drop_for is not None and (not drop_for or controller.name in drop_for):
                 continue
             if controller.accepts(arbitration_id, is_extended):
-                controller.receive_accepted(
-                    _received_copy(msg, payload, timestamp, self.name, True)
-                )
+                controller.receive_accepted(received_copy(msg, payload, timestamp, self.name, True))
             else:
                 controller.frames_filtered += 1
         if sender.loopback:
-            sender.deliver(_received_copy(msg, payload, timestamp, self.name, False))
+            sender.deliver(received_copy(msg, payload, timestamp, self.name, False))
         self.frames += 1
         if self._taps:
             event = WireEvent(
                 WireEventKind.FRAME,
-                _received_copy(msg, payload, timestamp, self.name, True),
+                received_copy(msg, payload, timestamp, self.name, True),
                 sender.name,
                 start_ns,
                 now,
@@ -338,69 +337,3 @@ class CanWire:
         """Manual bus-off recovery for controllers without `auto_recovery` (after 128 x 11)."""
         controller.auto_recovery = True
         self._schedule_recovery()
-
-
-#: the fields of a python-can Message. When python-can's Message has exactly these slots, a
-#: received copy is filled in directly: Message.__init__ with thirteen keyword arguments is the
-#: largest single cost of delivering a frame (about 2 us per receiver). Any other python-can
-#: version goes through the constructor.
-MESSAGE_FIELDS = frozenset(
-    (
-        "timestamp",
-        "arbitration_id",
-        "is_extended_id",
-        "is_remote_frame",
-        "is_error_frame",
-        "channel",
-        "dlc",
-        "data",
-        "is_fd",
-        "is_rx",
-        "bitrate_switch",
-        "error_state_indicator",
-    )
-)
-_FILL_DIRECTLY = set(getattr(can.Message, "__slots__", ())) - {"__weakref__"} == MESSAGE_FIELDS
-_new_message = object.__new__
-
-
-def _received_copy(
-    msg: can.Message, payload: bytes, timestamp: float, channel: str, is_rx: bool
-) -> can.Message:
-    """What `can.Message(timestamp=..., ..., check=False)` builds for a receiver of `msg`."""
-    if not _FILL_DIRECTLY:
-        return _constructed_copy(msg, payload, timestamp, channel, is_rx)
-    copy = _new_message(can.Message)
-    copy.timestamp = timestamp
-    copy.arbitration_id = msg.arbitration_id
-    copy.is_extended_id = msg.is_extended_id
-    copy.is_remote_frame = remote = msg.is_remote_frame
-    copy.is_error_frame = False
-    copy.channel = channel
-    copy.is_fd = msg.is_fd
-    copy.is_rx = is_rx
-    copy.bitrate_switch = msg.bitrate_switch
-    copy.error_state_indicator = msg.error_state_indicator
-    copy.data = bytearray() if remote else bytearray(payload)
-    copy.dlc = msg.dlc
-    return copy
-
-
-def _constructed_copy(
-    msg: can.Message, payload: bytes, timestamp: float, channel: str, is_rx: bool
-) -> can.Message:
-    return can.Message(
-        timestamp=timestamp,
-        arbitration_id=msg.arbitration_id,
-        is_extended_id=msg.is_extended_id,
-        is_remote_frame=msg.is_remote_frame,
-        is_error_frame=False,
-        channel=channel,
-        dlc=msg.dlc,
-        data=payload,
-        is_fd=msg.is_fd,
-        is_rx=is_rx,
-        bitrate_switch=msg.bitrate_switch,
-        error_state_indicator=msg.error_state_indicator,
-        check=False,
-    )

@@ -2,7 +2,8 @@
 
 Firmware does not get exceptions from hardware: `send` returns False when the TX mailboxes and
 queue are full, and `receive` returns None when the RX FIFO is empty. The FIFO is small, as in
-an MCU's message RAM, and counts overruns instead of growing.
+an MCU's message RAM, and counts overruns instead of growing. `data_frame(id, data)` builds the
+classic 11-bit data frames firmware sends (a python-can Message, without its constructor's cost).
 """
 
 from __future__ import annotations
@@ -12,8 +13,10 @@ from collections.abc import Iterator, Sequence
 import can
 
 from canbench.busdrivers.interface import CanbenchBus
+from canbench.plant.can.message import data_frame
 from canbench.plant.world import World
 
+__all__ = ["CanPeripheral", "data_frame"]
 DEFAULT_RX_FIFO_FRAMES = 64
 
 
