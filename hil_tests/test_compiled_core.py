@@ -7,6 +7,7 @@ of links to the layer folders placed first on the path of a fresh interpreter.
 """
 
 import ast
+import builtins
 import os
 import subprocess
 import sys
@@ -68,6 +69,33 @@ def test_no_compiled_module_declares_slots():
         path
         for path in sources
         if "slots=True" in (text := (REPO / path).read_text()) or "__slots__ =" in text
+    ]
+    assert not offenders
+
+
+#: bases a compiled class may have besides the compiled modules' own classes
+STANDARD_BASES = {"Enum", "IntEnum", "enum.Enum", "enum.IntEnum", "Protocol"}
+
+
+def test_no_compiled_class_subclasses_a_third_party_class():
+    # mypyc builds without the libraries' types, so a base such as python-can's
+    # CanOperationError is Any to it: the class became native, laid out as a plain object, and
+    # raising it wrote the exception's fields past the end of the instance (segfaults in the
+    # fault matrix and the TX-queue-full path)
+    trees = {path: ast.parse((REPO / path).read_text()) for path in setup_constant("COMPILED")}
+    classes = [n for tree in trees.values() for n in ast.walk(tree) if isinstance(n, ast.ClassDef)]
+    own = {c.name for c in classes}
+
+    def allowed(base: str) -> bool:
+        builtin = getattr(builtins, base, None)
+        is_exception = isinstance(builtin, type) and issubclass(builtin, BaseException)
+        return base in own or base in STANDARD_BASES or is_exception
+
+    offenders = [
+        f"{c.name}({ast.unparse(b)})"
+        for c in classes
+        for b in c.bases
+        if not allowed(ast.unparse(b))
     ]
     assert not offenders
 

@@ -19,16 +19,13 @@ import can
 
 from canbench.plant.can.bitstream import FrameBits, arbitration_key, frame_bits
 from canbench.plant.can.fault_confinement import ErrorCounters, ErrorState
+from canbench.plant.can.tx_queue_full import TxQueueFull
 
 if TYPE_CHECKING:
     from canbench.plant.can.wire import CanWire
 
 CAN_EFF_MASK = 0x1FFFFFFF
 MAILBOX_ORDERS = ("id", "fifo")
-
-
-class TxQueueFull(can.CanOperationError):
-    """The software TX queue is full (SocketCAN answers ENOBUFS)."""
 
 
 @dataclass
