@@ -256,13 +256,8 @@ class GripperMechanics:
         force = _drive_torque_nm(a, c_e + self._squeeze_b, w, self._squeeze_inertia, h) / two_r
         batch.set_force_x(0, force)
         batch.set_force_x(1, -force)
-        roller_b = self._roller_b
-        for (motor, body, sign, inertia), volts in zip(
-            self._roller_drives, (left_v, right_v), strict=True
-        ):
-            w = sign * batch.angular_velocity(body)
-            a, c_e = motor.couple(volts, w, h)
-            batch.set_torque(body, sign * _drive_torque_nm(a, c_e + roller_b, w, inertia, h))
+        self._drive_rollers(0, left_v, h)
+        self._drive_rollers(1, right_v, h)
         batch.write_forces()
         # 4. pymunk
         _chipmunk.cpSpaceStep(self._cp_space, h)
@@ -277,6 +272,14 @@ class GripperMechanics:
             motor.set_mechanical_state(
                 sign * batch.angular_velocity(body), sign * batch.angle(body)
             )
+
+    def _drive_rollers(self, finger: int, volts: float, h: float) -> None:
+        """Steps 1.-2. for one finger's roller motor (0 left, 1 right)."""
+        motor, body, sign, inertia = self._roller_drives[finger]
+        batch = self._batch
+        w = sign * batch.angular_velocity(body)
+        a, c_e = motor.couple(volts, w, h)
+        batch.set_torque(body, sign * _drive_torque_nm(a, c_e + self._roller_b, w, inertia, h))
 
     # -- ground truth ----------------------------------------------------------------------------
     def opening_width_m(self) -> float:
