@@ -42,7 +42,10 @@ def setup_constant(name: str):
 
 
 def installed_from_this_checkout() -> bool:
-    return Path(canbench.plant.kernel.__file__).resolve().is_relative_to(REPO)
+    """An editable install: the sources themselves, not a copy in a site-packages (CI's venv
+    lives inside the checkout, so being below REPO alone says nothing)."""
+    path = Path(canbench.plant.kernel.__file__).resolve()
+    return path.is_relative_to(REPO) and "site-packages" not in path.parts
 
 
 def test_the_core_is_compiled_unless_asked_not_to_and_a_c_compiler_is_installed():
