@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import can
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
@@ -18,6 +19,7 @@ from canbench.plant.can.bitstream import (
     frame_bitstream,
     worst_case_bits,
 )
+from canbench.plant.can.controller import frame_bits_of
 from canbench.plant.can.crc import CRC17_POLY, CRC21_POLY, crc_of_int, fd_crc17, fd_crc21
 
 CLASSIC_TAIL = 13  # CRC delimiter, ACK slot, ACK delimiter, 7 EOF, 3 intermission
@@ -461,3 +463,36 @@ def test_valid_dlc_spellings():
     assert remote.total_bits - remote.stuff_bits == 19 + 15 + 13
     with pytest.raises(ValueError):
         arbitration_key(0x800, False, False)
+
+
+@given(
+    ident=st.integers(0, 0x7FF),
+    data=st.binary(max_size=8),
+    extended=st.booleans(),
+    remote=st.booleans(),
+)
+def test_controller_counts_a_message_as_the_bitstream_does(ident, data, extended, remote):
+    # frame_bits_of keeps its own cache for plain 11-bit data frames: it must agree with
+    # frame_bits for those and for every other kind
+    msg = can.Message(
+        arbitration_id=ident,
+        data=b"" if remote else data,
+        is_extended_id=extended,
+        is_remote_frame=remote,
+        dlc=len(data),
+    )
+    expected = frame_bits(
+        ident,
+        b"" if remote else data,
+        is_extended=extended,
+        is_remote=remote,
+        dlc=len(data),
+    )
+    assert frame_bits_of(msg) == expected
+    assert frame_bits_of(msg) == expected  # cached
+
+
+def test_controller_still_refuses_a_bad_standard_identifier():
+    msg = can.Message(arbitration_id=0x800, data=b"\x01", is_extended_id=False, check=False)
+    with pytest.raises(FrameError):
+        frame_bits_of(msg)

@@ -82,7 +82,9 @@ class CanWire:
         #: the bus is busy (a frame, an error frame or intermission) until this instant
         self._busy_until_ns = 0
         self._intermission_ns = self.bit_time_ns(INTERMISSION_BITS)
-        self._arbitration: EventHandle | None = None
+        #: the pending arbitration's raw kernel entry (never cancelled, so no handle is needed)
+        self._arbitration: list | None = None
+        self._arbitrate_callback = self._arbitrate  # one bound method, not one per frame
         self._idle_since_ns = 0
         self._recovery: EventHandle | None = None
         self._bus_off: list[CanController] = []
@@ -127,10 +129,11 @@ class CanWire:
     def notify_pending(self, controller: CanController) -> None:
         """A controller has a frame ready; arbitrate at the next idle instant."""
         if self._arbitration is None:
-            self._arbitrate_at(max(self.kernel.now_ns, self._busy_until_ns))
+            now, busy_until = self.kernel.now_ns, self._busy_until_ns
+            self._arbitrate_at(now if now > busy_until else busy_until)
 
     def _arbitrate_at(self, when_ns: int) -> None:
-        self._arbitration = self.kernel.call_at(when_ns, self._arbitrate, PRIORITY_WIRE)
+        self._arbitration = self.kernel.push(when_ns, self._arbitrate_callback, PRIORITY_WIRE)
 
     def _arbitrate(self) -> None:
         self._arbitration = None
