@@ -472,8 +472,7 @@ def test_valid_dlc_spellings():
     remote=st.booleans(),
 )
 def test_controller_counts_a_message_as_the_bitstream_does(ident, data, extended, remote):
-    # frame_bits_of keeps its own cache for plain 11-bit data frames: it must agree with
-    # frame_bits for those and for every other kind
+    # the controller reads a python-can Message's fields into frame_bits' arguments
     msg = can.Message(
         arbitration_id=ident,
         data=b"" if remote else data,
@@ -489,7 +488,6 @@ def test_controller_counts_a_message_as_the_bitstream_does(ident, data, extended
         dlc=len(data),
     )
     assert frame_bits_of(msg) == expected
-    assert frame_bits_of(msg) == expected  # cached
 
 
 def test_controller_still_refuses_a_bad_standard_identifier():

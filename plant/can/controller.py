@@ -71,31 +71,8 @@ def _priority(request: TxRequest) -> tuple[int, int]:
     return (request.key, request.seq)
 
 
-#: bits of the classic 11-bit data frames met so far, by (id, data): nearly all of a bench's
-#: traffic, and a two-field key is cheaper than `frame_bits`' eight-argument cache
-_classic_bits: dict[tuple[int, bytes], FrameBits] = {}
-CLASSIC_BITS_CACHED = 8192
-
-
 def frame_bits_of(msg: can.Message) -> FrameBits:
     """The exact bit count of a python-can message, validating it on the way."""
-    if not (
-        msg.is_extended_id
-        or msg.is_remote_frame
-        or msg.is_fd
-        or msg.bitrate_switch
-        or msg.error_state_indicator
-    ):
-        data = bytes(msg.data)
-        if msg.dlc == len(data):
-            key = (msg.arbitration_id, data)
-            bits = _classic_bits.get(key)
-            if bits is None:
-                bits = frame_bits(msg.arbitration_id, data)  # validates the identifier
-                if len(_classic_bits) >= CLASSIC_BITS_CACHED:
-                    _classic_bits.clear()
-                _classic_bits[key] = bits
-            return bits
     return frame_bits(
         msg.arbitration_id,
         bytes(msg.data) if not msg.is_remote_frame else b"",
