@@ -4,6 +4,10 @@ Time is an integer count of nanoseconds, so no float drift accumulates over long
 ordered by (time, priority, sequence number): the sequence number is the order in which events
 were scheduled, which makes every run with the same seed replay the same order of events.
 
+The queue is a heap of plain ints, each event's key with those three packed into it, and a dict
+from key to callback. An int compares in one C call where a list entry took four (equality,
+then order, of its first items), and the heap's compares were a tenth of a gripper bench's run.
+
 The kernel is single-threaded by design; `lock` serialises access for code that drives it from
 other threads (python-can notifiers, the real-time pacer, bridges).
 """
@@ -11,19 +15,20 @@ other threads (python-can notifiers, the real-time pacer, bridges).
 from __future__ import annotations
 
 import hashlib
-import heapq
 import threading
 from collections.abc import Callable
+from heapq import heappop, heappush
+from typing import Final
 
 import numpy as np
 
-NS_PER_S = 1_000_000_000
+NS_PER_S: Final = 1_000_000_000
 
 #: Event priorities at the same instant: the wire settles frames before timers fire, so a frame
 #: that ends exactly on a tick is already in the receiver's FIFO when the tick reads it.
-PRIORITY_WIRE = 0
-PRIORITY_DEFAULT = 10
-PRIORITY_PLANT = 20
+PRIORITY_WIRE: Final = 0
+PRIORITY_DEFAULT: Final = 10
+PRIORITY_PLANT: Final = 20
 
 
 def seconds_to_ns(seconds: float) -> int:
@@ -35,28 +40,36 @@ class KernelError(ValueError):
     """A kernel was asked for something impossible (time travel, a bad period)."""
 
 
-# A queued event is a list [time_ns, priority, seq, callback]: heap order is decided by list
-# comparison in C (seq is unique, so callbacks are never compared); cancelling sets the
-# callback to None.
-_TIME, _PRIORITY, _SEQ, _CALLBACK = range(4)
+# An event's key: time_ns, then priority, then seq, each in its own bit field, so keys order as
+# the (time, priority, seq) tuples would.
+# (Final: compiled, they are C constants rather than a module-dict lookup per event)
+_SEQ_BITS: Final = 40  # 1.1e12 events: 35 years of a 1 MHz event rate
+_PRIORITY_BITS: Final = 8
+_TIME_SHIFT: Final = _SEQ_BITS + _PRIORITY_BITS
+MAX_PRIORITY: Final = (1 << _PRIORITY_BITS) - 1
+
+
+def _time_of(key: int) -> int:
+    return key >> _TIME_SHIFT
 
 
 class EventHandle:
     """What `call_at` returns: lets the caller cancel a pending event."""
 
-    def __init__(self, entry: list) -> None:
-        self._entry = entry
+    def __init__(self, kernel: Kernel, key: int) -> None:
+        self._kernel = kernel
+        self._key = key
 
     @property
     def time_ns(self) -> int:
-        return self._entry[_TIME]
+        return _time_of(self._key)
 
     @property
     def pending(self) -> bool:
-        return self._entry[_CALLBACK] is not None
+        return self._key in self._kernel._callbacks
 
     def cancel(self) -> None:
-        self._entry[_CALLBACK] = None
+        self._kernel.cancel(self._key)
 
 
 class Kernel:
@@ -65,7 +78,8 @@ class Kernel:
     def __init__(self, seed: int = 0) -> None:
         self.seed = seed
         self.lock = threading.RLock()
-        self._queue: list[list] = []
+        self._queue: list[int] = []  # a heap of event keys
+        self._callbacks: dict[int, Callable[[], None]] = {}  # pending events only
         self._seq = 0
         self._now_ns = 0
         self._running_thread: int | None = None
@@ -87,25 +101,39 @@ class Kernel:
 
     def next_event_ns(self) -> int | None:
         """The time of the earliest pending event, or None if the queue is empty."""
-        queue = self._queue
-        while queue and queue[0][_CALLBACK] is None:
-            heapq.heappop(queue)
-        return queue[0][_TIME] if queue else None
+        queue, callbacks = self._queue, self._callbacks
+        while queue and queue[0] not in callbacks:
+            heappop(queue)
+        return _time_of(queue[0]) if queue else None
 
     # -- scheduling ---------------------------------------------------------------------------
     def call_at(
         self, time_ns: int, callback: Callable[[], None], priority: int = PRIORITY_DEFAULT
     ) -> EventHandle:
-        return EventHandle(self.push(time_ns, callback, priority))
+        return EventHandle(self, self.push(time_ns, callback, priority))
 
-    def push(self, time_ns: int, callback: Callable[[], None], priority: int) -> list:
-        """`call_at` without the handle object, for hot paths that keep the raw entry."""
+    def push(self, time_ns: int, callback: Callable[[], None], priority: int) -> int:
+        """`call_at` without the handle object, for hot paths: returns the event's key, which
+        `cancel` takes."""
         if time_ns < self._now_ns:
             raise KernelError(f"cannot schedule at {time_ns} ns: the clock is at {self._now_ns} ns")
-        self._seq += 1
-        entry = [time_ns, priority, self._seq, callback]
-        heapq.heappush(self._queue, entry)
-        return entry
+        if not 0 <= priority <= MAX_PRIORITY:
+            raise KernelError(f"event priority must be in 0..{MAX_PRIORITY}, got {priority}")
+        return self._queue_event(time_ns, priority, callback)
+
+    def _queue_event(self, time_ns: int, priority: int, callback: Callable[[], None]) -> int:
+        self._seq = seq = self._seq + 1
+        if seq >> _SEQ_BITS:
+            raise KernelError(f"more than {(1 << _SEQ_BITS) - 1} events in one run")
+        key = (((time_ns << _PRIORITY_BITS) | priority) << _SEQ_BITS) | seq
+        self._callbacks[key] = callback
+        heappush(self._queue, key)
+        return key
+
+    def cancel(self, key: int) -> None:
+        """Drop the pending event `key` (a no-op if it already ran or was cancelled); its key
+        leaves the heap when it reaches the top."""
+        self._callbacks.pop(key, None)
 
     def call_later(
         self, delay_s: float, callback: Callable[[], None], priority: int = PRIORITY_DEFAULT
@@ -161,15 +189,16 @@ class Kernel:
             if predicate is not None and predicate():
                 return True
             self._stop_requested = False
-            queue = self._queue
-            pop = heapq.heappop
+            queue, callbacks = self._queue, self._callbacks
+            past_end = (end_ns + 1) << _TIME_SHIFT  # the first key after end_ns
             self._running_thread = threading.get_ident()
             try:
-                while queue and queue[0][_TIME] <= end_ns:
-                    time_ns, _, _, callback = pop(queue)
-                    if callback is None:
+                while queue and queue[0] < past_end:
+                    key = heappop(queue)
+                    callback = callbacks.pop(key, None)
+                    if callback is None:  # cancelled
                         continue
-                    self._now_ns = time_ns
+                    self._now_ns = key >> _TIME_SHIFT
                     callback()
                     if predicate is not None and predicate():
                         return True
@@ -222,6 +251,8 @@ class PeriodicTask:
             raise KernelError(f"task {name!r}: offset and jitter must not be negative")
         if not -1e6 < drift_ppm < 1e6:
             raise KernelError(f"task {name!r}: drift of {drift_ppm} ppm is not a clock")
+        if not 0 <= priority <= MAX_PRIORITY:
+            raise KernelError(f"task {name!r}: priority must be in 0..{MAX_PRIORITY}")
         self.kernel = kernel
         self.handler = handler
         self.name = name
@@ -236,25 +267,23 @@ class PeriodicTask:
         self._jitter_ns = seconds_to_ns(jitter_s)
         self._rng = kernel.rng(f"jitter:{name}") if jitter_s > 0 else None
         self._next_nominal_ns = kernel.now_ns + seconds_to_ns(offset_s)
-        self._entry: list | None = None
+        self._key: int | None = None
         self._fire_callback = self._fire  # one bound method, not a new one per activation
         self._schedule(self._next_nominal_ns)
 
     @property
     def running(self) -> bool:
-        return self._entry is not None
+        return self._key is not None
 
     def _schedule(self, when: int) -> None:
-        """Queue the activation due at nominal time `when` (the body of `Kernel.push`, inline:
-        this runs for every tick of every task, and a jittered or late time is never past)."""
+        """Queue the activation due at nominal time `when` (a jittered or late time is never
+        in the past, the priority was checked at construction)."""
         if self._rng is not None:
             when += int(self._rng.integers(0, self._jitter_ns))
         kernel = self.kernel
         now = kernel._now_ns
-        kernel._seq += 1
-        entry = [when if when > now else now, self.priority, kernel._seq, self._fire_callback]
-        heapq.heappush(kernel._queue, entry)
-        self._entry = entry
+        when = when if when > now else now
+        self._key = kernel._queue_event(when, self.priority, self._fire_callback)
 
     def _fire(self) -> None:
         self._next_nominal_ns = when = self._next_nominal_ns + self._period_ns
@@ -263,6 +292,6 @@ class PeriodicTask:
         self.handler()
 
     def stop(self) -> None:
-        if self._entry is not None:
-            self._entry[_CALLBACK] = None
-            self._entry = None
+        if self._key is not None:
+            self.kernel.cancel(self._key)
+            self._key = None

@@ -83,7 +83,7 @@ class CanWire:
         self._busy_until_ns = 0
         self._intermission_ns = self.bit_time_ns(INTERMISSION_BITS)
         #: the pending arbitration's raw kernel entry (never cancelled, so no handle is needed)
-        self._arbitration: list | None = None
+        self._arbitration: int | None = None
         self._arbitrate_callback = self._arbitrate  # one bound method, not one per frame
         self._idle_since_ns = 0
         self._recovery: EventHandle | None = None
