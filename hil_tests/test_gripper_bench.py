@@ -21,10 +21,9 @@ from canbench.firmware.supervisor.host_interface import (
 )
 from canbench.plant.world import World
 from canbench.tools.benches.gripper import OBJECTS, GripperScenario
+from canbench.tools.benchmarks.grasp_survey import grasp_failures
 from canbench.tools.runner import RunOptions, run_scenario
 
-PEAK_SQUEEZE_NM = 1.4  # QT-0707B peak torque (paper)
-UPPER_ROLLER_TOP_M = 0.065  # plant geometry: upper roller centres at 55 mm, radius 10 mm
 CASES = [
     (obj, pose, 0)
     for obj in ("sphere", "poly12", "poly16", "cube", "bar")
@@ -36,7 +35,6 @@ CASES = [
 # rollers spun free of the object on the tips, their travel was taken for drawn in, and the
 # squeezing grasp that followed pushed the object out
 CASES.append(("poly16", "outside", 4))
-EXPECTED_TYPE = {"inside": "squeezing", "outside": "acquisitive"}
 
 
 @pytest.mark.parametrize(("obj", "pose", "seed"), CASES)
@@ -44,24 +42,8 @@ def test_grasp_ends_firm_with_the_object_drawn_in(obj, pose, seed):
     summary = run_scenario(
         RunOptions("gripper", duration_s=4.0, seed=seed, params={"object": obj, "pose": pose})
     )
-    r = summary["result"]
     assert summary["params"]["noise"] is True
-    assert r["phase"] == "FIRM", r
-    assert r["grasped"] and not r["dropped"]
-    assert r["grasp_type"] == EXPECTED_TYPE[pose]  # the rollers told inside from outside
-    assert r["time_to_firm_grasp_s"] < 3.0
-    # drawn toward the centre, centred between the fingers, inside the workspace
-    assert r["object_offset_mm"] < r["start_offset_mm"] - 1.0
-    x_mm, y_mm = r["object_pose_mm"]
-    assert abs(x_mm) < 2.0
-    assert y_mm < UPPER_ROLLER_TOP_M * 1e3
-    # held by both fingers, squeezed short of the full stroke, never beyond the motor's peak
-    assert any(c.startswith("left") for c in r["contacts"])
-    assert any(c.startswith("right") for c in r["contacts"])
-    assert r["opening_width_mm"] > 5.0
-    assert r["peak_squeeze_torque_nm"] < PEAK_SQUEEZE_NM
-    assert r["iterations"] > 0  # the figure-3 table was iterated
-    assert all(count == 0 for count in r["rejected_frames"].values())
+    assert grasp_failures(summary["result"], pose) == []
 
 
 def _bench(**params) -> tuple[World, GripperScenario]:
@@ -175,3 +157,58 @@ def test_host_frames_are_the_dbcs():
         assert decoded.command is Command.GRASP and decoded.sequence == 7
     finally:
         bench.close()
+
+
+GOOD_RESULT = {
+    "phase": "FIRM",
+    "reason": "NONE",
+    "grasped": True,
+    "dropped": False,
+    "grasp_type": "squeezing",
+    "time_to_firm_grasp_s": 1.3,
+    "start_offset_mm": 12.0,
+    "object_offset_mm": 3.0,
+    "object_pose_mm": [0.4, 43.0],
+    "contacts": ["left_upper", "right_upper"],
+    "opening_width_mm": 40.0,
+    "peak_squeeze_torque_nm": 0.3,
+    "iterations": 12,
+    "rejected_frames": {"squeeze": 0},
+}
+
+
+@pytest.mark.parametrize(
+    ("change", "reason"),
+    [
+        ({"phase": "FAILED", "reason": "NO_OBJECT"}, "phase FAILED"),
+        ({"dropped": True}, "dropped=True"),
+        ({"grasp_type": "acquisitive"}, "grasp type"),
+        ({"time_to_firm_grasp_s": None}, "time to firm"),
+        ({"object_offset_mm": 11.5}, "offset"),
+        ({"object_pose_mm": [2.5, 43.0]}, "x 2.5"),
+        ({"object_pose_mm": [0.0, 66.0]}, "y 66.0"),
+        ({"contacts": ["left_upper"]}, "no right contact"),
+        ({"opening_width_mm": 4.0}, "opening"),
+        ({"peak_squeeze_torque_nm": 1.5}, "peak squeeze"),
+        ({"iterations": 0}, "never iterated"),
+        ({"rejected_frames": {"squeeze": 2}}, "rejected frames"),
+    ],
+)
+def test_grasp_failures_name_each_broken_check(change, reason):
+    assert grasp_failures(GOOD_RESULT, "inside") == []
+    why = grasp_failures({**GOOD_RESULT, **change}, "inside")
+    assert len(why) >= 1 and any(reason in w for w in why), why
+
+
+def test_grasp_survey_runs_cases_and_exits_nonzero_on_a_failure(capsys):
+    from canbench.tools.benchmarks.grasp_survey import main
+
+    one_case = ["--seeds", "1", "--objects", "sphere", "--poses", "inside", "--jobs", "1"]
+    assert main(one_case) == 0
+    assert "sphere   inside     1/1" in capsys.readouterr().out
+    # an object far beyond the rollers' reach is never grasped: the survey says so
+    code = main([*one_case, "--set", "y_mm=200"])
+    out = capsys.readouterr().out
+    assert code == 1
+    assert "FAIL sphere inside seed 0: phase" in out
+    assert "total 0/1 (y_mm=200;" in out

@@ -1,5 +1,6 @@
 """Physical behaviour of the scrollic gripper plant (plant/gripper)."""
 
+import itertools
 import math
 
 import numpy as np
@@ -25,12 +26,13 @@ def run(plant: GripperPlant, duration_s: float, volts=None, dt_s: float = DT_S) 
     return history
 
 
-def test_positive_squeeze_voltage_closes_symmetrically_and_raises_the_pot(config):
+@pytest.mark.parametrize("dt_s", [DT_S, DT_S / 2])  # pymunk at every / every 2nd plant step
+def test_positive_squeeze_voltage_closes_symmetrically_and_raises_the_pot(config, dt_s):
     plant = GripperPlant(config, None, np.random.default_rng(0))
     g = config.geometry
     assert plant.truth.opening_width_m == pytest.approx(g.full_opening_m)
     v_open = plant.pot.wiper_voltage_v()
-    run(plant, 0.3, (3.0, 0.0, 0.0))
+    run(plant, 0.3, (3.0, 0.0, 0.0), dt_s)
     truth = plant.truth
     assert truth.opening_width_m < g.full_opening_m - 0.01
     assert truth.squeeze_speed_rad_s > 0.0
@@ -50,6 +52,24 @@ def test_positive_squeeze_voltage_closes_symmetrically_and_raises_the_pot(config
     # negative voltage opens again
     run(plant, 0.3, (-3.0, 0.0, 0.0))
     assert plant.truth.squeeze_speed_rad_s < 0.0
+
+
+def test_currents_advance_every_plant_step_the_mechanism_every_solver_period(config):
+    plant = GripperPlant(config, None, np.random.default_rng(0))
+    plant.set_motor_voltages(3.0, 2.0, 2.0)
+    dt_s = config.solver.solver_period_s / 2
+    truths = []
+    for _ in range(8):
+        plant.step(dt_s)
+        truths.append(plant.truth)
+    currents = [t.squeeze_current_a for t in truths]
+    assert all(later != earlier for earlier, later in itertools.pairwise(currents))
+    # pymunk stepped at the 2nd, 4th... plant step, not at the one after
+    for moved, held in zip(truths[1:-1:2], truths[2::2], strict=True):
+        assert held.opening_width_m == moved.opening_width_m
+        assert held.left_roller_angle_rad == moved.left_roller_angle_rad
+    widths = [t.opening_width_m for t in truths[1::2]]
+    assert all(later < earlier for earlier, later in itertools.pairwise(widths))
 
 
 def test_closing_without_object_stops_at_the_closed_clearance(config):

@@ -103,7 +103,7 @@ class ContactParams:
 
 @dataclass(frozen=True)
 class SolverParams:
-    substeps: int
+    solver_period_s: float
     iterations: int
     collision_slop_m: float
     lever_length_m: float
@@ -132,6 +132,8 @@ class GripperConfig:
                 f"pot stroke {math.degrees(start):.0f}..{math.degrees(end):.0f} deg leaves the "
                 f"track {math.degrees(pot.track_start_rad):.0f}..{math.degrees(track_end):.0f} deg"
             )
+        if not self.solver.solver_period_s > 0.0:
+            raise GripperConfigError("solver.solver_period_s must be positive")
         if g.finger_x_m(g.full_opening_m) >= self.solver.lever_length_m:
             raise GripperConfigError("solver.lever_length_m must exceed the finger stroke")
 

@@ -17,21 +17,26 @@ Bodies and joints.
   The lower roller carries the roller-motor rotor inertia.
 - The palm: a static wall along y = 0 between the fingers. The object: one dynamic body.
 
-Motor coupling ("torque in, speed out", once per (sub)step of h = dt / substeps):
-1. read each motor's speed from its bodies (squeeze: mean closing speed / r);
-2. the motor's step-averaged electromagnetic torque with that speed held,
-   tau = a - c_e w (DcMotor.averaged_torque), plus viscous friction b gives the affine drive
-   J_eff dw/dt = a - c w, c = c_e + b, which is integrated exactly over h:
+Motor coupling ("torque in, speed out"). Two rates: the motors' currents advance at every plant
+step (dt, the drives' current-loop rate); pymunk steps once `solver_period_s` has passed, over
+the N plant steps since its last step, h = N dt (the mechanism's modes are far slower than the
+current's L/R; with dt >= solver_period_s, N = 1).
+At each plant step, for each motor:
+1. its speed w is the one of the last pymunk step (squeeze: mean closing speed / r);
+2. its step-averaged electromagnetic torque with w held, tau = a - c_e w
+   (DcMotor.averaged_torque), is summed, and the current advances exactly over dt with w held
+   (DcMotor.couple does both in one call).
+At each pymunk step:
+3. each motor's mean torque over the N plant steps, mean(a) - mean(c_e) w, plus viscous friction
+   b gives the affine drive J_eff dw/dt = a - c w, which is integrated exactly over h:
        dw = (a / c - w) (1 - exp(-c h / J_eff)),   applied as the constant torque J_eff dw / h
    (as a force tau / (2 r) on each finger for the squeeze motor, a torque on the lower roller
    for a roller motor). Back-EMF damping is therefore unconditionally stable;
-3. Coulomb friction (stiction) of each motor is a bounded zero-velocity constraint inside the
+4. Coulomb friction (stiction) of each motor is a bounded zero-velocity constraint inside the
    pymunk solver (SimpleMotor for a roller pair, pivot joints with max_bias 0 for the fingers),
    so it holds exactly at standstill and never chatters;
-4. pymunk steps: contact and constraint impulses from the object backdrive the bodies, and so
-   the motors: the next speed read-out carries them;
-5. the motor current advances exactly over h with w held (DcMotor.couple does 2. and this in
-   one call) and the motor's speed and angle are set from the bodies.
+5. pymunk steps: contact and constraint impulses from the object backdrive the bodies, and so
+   the motors; each motor's speed and angle are then set from its bodies.
 
 Sign conventions (motor angles; these are what the sensors see):
 - squeeze: positive angle / speed / voltage closes the gripper (the rollers move toward x = 0).
@@ -100,7 +105,12 @@ class GripperMechanics:
         space.iterations = solver.iterations
         space.collision_slop = solver.collision_slop_m
         space.gravity = (0.0, 0.0)
-        self._substeps = solver.substeps
+        # a sum of plant steps that should make one period may round just below it
+        self._solver_due_s = solver.solver_period_s * (1.0 - 1e-9)
+        # sums of (a, c_e) of squeeze, left, right over the motor steps since the last pymunk step
+        self._drive_sums = [0.0] * 6
+        self._motor_steps = 0
+        self._unsolved_s = 0.0
         self._pinion_m = g.pinion_radius_m
         self._x_open_m = g.finger_x_m(g.full_opening_m)
         self._shape_names: dict[pymunk.Shape, str] = {}
@@ -134,9 +144,16 @@ class GripperMechanics:
                 self.right_rollers.lower,
             ),
         )
+        # (motor, batch body, sign, inertia, index of its sums)
         self._roller_drives = (
-            (self.left_motor, 2, self.left_rollers.inward_sign, self.left_rollers.inertia_kg_m2),
-            (self.right_motor, 3, self.right_rollers.inward_sign, self.right_rollers.inertia_kg_m2),
+            (self.left_motor, 2, self.left_rollers.inward_sign, self.left_rollers.inertia_kg_m2, 2),
+            (
+                self.right_motor,
+                3,
+                self.right_rollers.inward_sign,
+                self.right_rollers.inertia_kg_m2,
+                4,
+            ),
         )
 
     # -- construction ----------------------------------------------------------------------------
@@ -243,43 +260,55 @@ class GripperMechanics:
 
     # -- stepping --------------------------------------------------------------------------------
     def step(self, dt_s: float, squeeze_v: float, left_v: float, right_v: float) -> None:
-        h = dt_s / self._substeps
-        for _ in range(self._substeps):
-            self._substep(h, squeeze_v, left_v, right_v)
+        """Advance the motors' currents by dt_s, and pymunk over the time since its last step
+        once that reaches the solver period."""
+        squeeze, left, right = self.squeeze_motor, self.left_motor, self.right_motor
+        # 1.-2.: the speeds of the last pymunk step held
+        a, c_e = squeeze.couple(squeeze_v, squeeze.state.speed_rad_s, dt_s)
+        sums = self._drive_sums
+        sums[0] += a
+        sums[1] += c_e
+        a, c_e = left.couple(left_v, left.state.speed_rad_s, dt_s)
+        sums[2] += a
+        sums[3] += c_e
+        a, c_e = right.couple(right_v, right.state.speed_rad_s, dt_s)
+        sums[4] += a
+        sums[5] += c_e
+        self._motor_steps += 1
+        self._unsolved_s += dt_s
+        if self._unsolved_s >= self._solver_due_s:
+            self._solver_step()
 
-    def _substep(self, h: float, squeeze_v: float, left_v: float, right_v: float) -> None:
-        batch, two_r = self._batch, self._two_r
-        # 1.-2. squeeze: closing speed w = (v_left - v_right) / (2 r); the motor current
-        # advances over h with w held (DcMotor.couple)
-        w = (batch.velocity_x(0) - batch.velocity_x(1)) / two_r
-        a, c_e = self.squeeze_motor.couple(squeeze_v, w, h)
-        force = _drive_torque_nm(a, c_e + self._squeeze_b, w, self._squeeze_inertia, h) / two_r
+    def _solver_step(self) -> None:
+        """Steps 3.-5. over the motor steps since the last pymunk step: each motor drives with
+        the mean of their step-averaged torques, tau = mean(a) - mean(c_e) w."""
+        batch, two_r, sums = self._batch, self._two_r, self._drive_sums
+        n, h = self._motor_steps, self._unsolved_s
+        w = self.squeeze_motor.state.speed_rad_s
+        c = sums[1] / n + self._squeeze_b
+        force = _drive_torque_nm(sums[0] / n, c, w, self._squeeze_inertia, h) / two_r
         batch.set_force_x(0, force)
         batch.set_force_x(1, -force)
-        self._drive_rollers(0, left_v, h)
-        self._drive_rollers(1, right_v, h)
+        for motor, body, sign, inertia, a_sum in self._roller_drives:
+            c = sums[a_sum + 1] / n + self._roller_b
+            w = motor.state.speed_rad_s
+            batch.set_torque(body, sign * _drive_torque_nm(sums[a_sum] / n, c, w, inertia, h))
         batch.write_forces()
-        # 4. pymunk
+        # 5. pymunk, then the mechanism back into the motors
         _chipmunk.cpSpaceStep(self._cp_space, h)
-        # 5. read the mechanism back into the motors
         batch.read()
         x_open = self._x_open_m
         self.squeeze_motor.set_mechanical_state(
             (batch.velocity_x(0) - batch.velocity_x(1)) / two_r,
             (x_open - batch.position_x(1) + x_open + batch.position_x(0)) / two_r,
         )
-        for motor, body, sign, _ in self._roller_drives:
+        for motor, body, sign, _, _ in self._roller_drives:
             motor.set_mechanical_state(
                 sign * batch.angular_velocity(body), sign * batch.angle(body)
             )
-
-    def _drive_rollers(self, finger: int, volts: float, h: float) -> None:
-        """Steps 1.-2. for one finger's roller motor (0 left, 1 right)."""
-        motor, body, sign, inertia = self._roller_drives[finger]
-        batch = self._batch
-        w = sign * batch.angular_velocity(body)
-        a, c_e = motor.couple(volts, w, h)
-        batch.set_torque(body, sign * _drive_torque_nm(a, c_e + self._roller_b, w, inertia, h))
+        self._drive_sums = [0.0] * 6
+        self._motor_steps = 0
+        self._unsolved_s = 0.0
 
     # -- ground truth ----------------------------------------------------------------------------
     def opening_width_m(self) -> float:
