@@ -1,8 +1,10 @@
 """`GripperPlant`: the gripper as the bench sees it, terminal volts in, sensor pins out.
 
-Inputs: `set_motor_voltages(squeeze_v, left_v, right_v)`, terminal voltages held until changed
-(positive squeeze closes, positive roller voltage turns that finger's rollers inward). Step:
-`step(dt_s)`. Outputs, for the firmware HAL (sensor objects, each read per sample):
+Inputs: the motors' terminal voltages, held until changed (positive squeeze closes, positive
+roller voltage turns that finger's rollers inward): `set_motor_voltages(squeeze_v, left_v,
+right_v)`, or one motor's at a time with `set_squeeze_v` / `set_left_v` / `set_right_v` (the
+H-bridge pins a drive's HAL writes). Step: `step(dt_s)`. Outputs, for the firmware HAL (sensor
+objects, each read per sample):
 - `pot.wiper_voltage_v()`: squeeze potentiometer wiper; rises as the gripper closes;
 - `left_encoder` / `right_encoder`: `edge_index()`, `ab_levels()` of the encoder on each upper
   roller; both count up for inward rotation;
@@ -78,18 +80,29 @@ class GripperPlant:
         self.squeeze_current = CurrentSensor(c.squeeze_current_sensor, streams[3])
         self.left_current = CurrentSensor(c.roller_current_sensor, streams[4])
         self.right_current = CurrentSensor(c.roller_current_sensor, streams[5])
-        self._volts = (0.0, 0.0, 0.0)
+        self._squeeze_v = self._left_v = self._right_v = 0.0
         self.time_s = 0.0
         self._update_sensors()
 
     def set_motor_voltages(self, squeeze_v: float, left_v: float, right_v: float) -> None:
         """Terminal voltages (V), held until the next call."""
-        self._volts = (float(squeeze_v), float(left_v), float(right_v))
+        self.set_squeeze_v(squeeze_v)
+        self.set_left_v(left_v)
+        self.set_right_v(right_v)
+
+    def set_squeeze_v(self, volts: float) -> None:
+        self._squeeze_v = float(volts)
+
+    def set_left_v(self, volts: float) -> None:
+        self._left_v = float(volts)
+
+    def set_right_v(self, volts: float) -> None:
+        self._right_v = float(volts)
 
     def step(self, dt_s: float) -> None:
         if not dt_s > 0.0:
             raise ValueError(f"gripper plant step needs dt_s > 0, got {dt_s}")
-        self.mechanics.step(dt_s, *self._volts)
+        self.mechanics.step(dt_s, self._squeeze_v, self._left_v, self._right_v)
         self.time_s += dt_s
         self._update_sensors()
 

@@ -4,7 +4,9 @@
 
 Assembly on one World (one kernel, one wire "can0" at 1 Mbit/s):
 - the pymunk gripper plant (plant/gripper), stepped on the kernel at `plant_rate_hz` with
-  PRIORITY_PLANT, so that at one instant the firmware's tasks run before the plant moves;
+  PRIORITY_PLANT, so that at one instant the firmware's tasks run before the plant moves (its
+  motor currents advance at every step, its mechanism at `solver.solver_period_s`,
+  plant/config/gripper.toml);
 - three drive MCUs (`firmware/drive` builder) whose HAL pins are the plant's pot, encoders,
   current sensors and motor terminals;
 - the supervisor MCU (`firmware/supervisor`), the CANopen master;
@@ -22,6 +24,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -79,24 +82,6 @@ OBJECTS = {
     "bar": ObjectChoice("bar", 0.060, math.pi / 2, (0.008, 0.050), (0.004, 0.085)),
 }
 POSES = ("inside", "outside")
-
-
-class MotorTerminals:
-    """The three H-bridge outputs as the plant sees them: volts held until the next step."""
-
-    def __init__(self) -> None:
-        self.squeeze_v = 0.0
-        self.left_v = 0.0
-        self.right_v = 0.0
-
-    def set_squeeze(self, volts: float) -> None:
-        self.squeeze_v = volts
-
-    def set_left(self, volts: float) -> None:
-        self.left_v = volts
-
-    def set_right(self, volts: float) -> None:
-        self.right_v = volts
 
 
 class HostNode:
@@ -213,14 +198,13 @@ class GripperScenario(Scenario):
         if not p["noise"]:
             config = _noise_free(config)
         self.plant = GripperPlant(config, self.spec, kernel.rng)
-        self.terminals = t = MotorTerminals()
         plant = self.plant
         self.drives: dict[str, Mcu] = {
             "squeeze": build_drive(
                 world,
                 "squeeze",
                 DrivePins(
-                    motor_volts=t.set_squeeze,
+                    motor_volts=plant.set_squeeze_v,
                     current_sense_v=plant.squeeze_current.output_voltage_v,
                     pot_v=plant.pot.wiper_voltage_v,
                 ),
@@ -229,7 +213,7 @@ class GripperScenario(Scenario):
                 world,
                 "left",
                 DrivePins(
-                    motor_volts=t.set_left,
+                    motor_volts=plant.set_left_v,
                     current_sense_v=plant.left_current.output_voltage_v,
                     encoder_edges=plant.left_encoder.edge_index,
                 ),
@@ -238,7 +222,7 @@ class GripperScenario(Scenario):
                 world,
                 "right",
                 DrivePins(
-                    motor_volts=t.set_right,
+                    motor_volts=plant.set_right_v,
                     current_sense_v=plant.right_current.output_voltage_v,
                     encoder_edges=plant.right_encoder.edge_index,
                 ),
@@ -252,7 +236,10 @@ class GripperScenario(Scenario):
         self.host = HostNode(world, HostInterface(), p["cycle_period_s"], p["hold_s"])
         self._plant_dt_s = 1.0 / p["plant_rate_hz"]
         self.plant_task = kernel.every(
-            self._plant_dt_s, self._step_plant, name="gripper-plant", priority=PRIORITY_PLANT
+            self._plant_dt_s,
+            partial(plant.step, self._plant_dt_s),
+            name="gripper-plant",
+            priority=PRIORITY_PLANT,
         )
         self.record_task = kernel.every(
             RECORD_PERIOD_S, self._record, name="gripper-record", priority=PRIORITY_PLANT
@@ -309,13 +296,7 @@ class GripperScenario(Scenario):
             },
         }
 
-    # -- the plant ----------------------------------------------------------------------------
-    def _step_plant(self) -> None:
-        t = self.terminals
-        plant = self.plant
-        plant.set_motor_voltages(t.squeeze_v, t.left_v, t.right_v)
-        plant.step(self._plant_dt_s)
-
+    # -- recording ----------------------------------------------------------------------------
     def _record(self) -> None:
         m = self.plant.mechanics
         s, left, right = m.squeeze_motor, m.left_motor, m.right_motor
