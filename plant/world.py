@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from typing import Final
+
 from canbench.plant.can.wire import CanWire
 from canbench.plant.kernel import Kernel
 from canbench.plant.realtime import RealtimePacer
 
-DEFAULT_BITRATE_BPS = 500_000
+DEFAULT_BITRATE_BPS: Final = 500_000
 
 
 class World:

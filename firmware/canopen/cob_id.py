@@ -7,29 +7,31 @@ SYNC frame is the EMCY "of node 0".
 
 from __future__ import annotations
 
-NMT = 0x000
-SYNC = 0x080
-EMCY_BASE = 0x080
-TIME = 0x100
-TPDO1_BASE = 0x180
-RPDO1_BASE = 0x200
-TPDO2_BASE = 0x280
-RPDO2_BASE = 0x300
-TPDO3_BASE = 0x380
-RPDO3_BASE = 0x400
-TPDO4_BASE = 0x480
-RPDO4_BASE = 0x500
-SDO_TX_BASE = 0x580  # server -> client (the node answers here)
-SDO_RX_BASE = 0x600  # client -> server (the node listens here)
-HEARTBEAT_BASE = 0x700
+from typing import Final
+
+NMT: Final = 0x000
+SYNC: Final = 0x080
+EMCY_BASE: Final = 0x080
+TIME: Final = 0x100
+TPDO1_BASE: Final = 0x180
+RPDO1_BASE: Final = 0x200
+TPDO2_BASE: Final = 0x280
+RPDO2_BASE: Final = 0x300
+TPDO3_BASE: Final = 0x380
+RPDO3_BASE: Final = 0x400
+TPDO4_BASE: Final = 0x480
+RPDO4_BASE: Final = 0x500
+SDO_TX_BASE: Final = 0x580  # server -> client (the node answers here)
+SDO_RX_BASE: Final = 0x600  # client -> server (the node listens here)
+HEARTBEAT_BASE: Final = 0x700
 
 TPDO_BASES = (TPDO1_BASE, TPDO2_BASE, TPDO3_BASE, TPDO4_BASE)
 RPDO_BASES = (RPDO1_BASE, RPDO2_BASE, RPDO3_BASE, RPDO4_BASE)
 
-NODE_ID_MIN = 1
-NODE_ID_MAX = 127
-NODE_ID_MASK = 0x7F
-FUNCTION_CODE_MASK = 0x780
+NODE_ID_MIN: Final = 1
+NODE_ID_MAX: Final = 127
+NODE_ID_MASK: Final = 0x7F
+FUNCTION_CODE_MASK: Final = 0x780
 
 
 class NodeIdError(ValueError):

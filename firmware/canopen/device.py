@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
+from typing import Final
 
 import can
 
@@ -30,19 +31,19 @@ from canbench.firmware.canopen.sdo_server import SdoServer
 from canbench.firmware.runtime.hal.can import data_frame
 from canbench.firmware.runtime.mcu import Mcu
 
-DEVICE_TYPE = 0x1000
-ERROR_REGISTER = 0x1001
-COB_ID_SYNC = 0x1005
-CONSUMER_HEARTBEAT_TIME = 0x1016
-PRODUCER_HEARTBEAT_TIME = 0x1017
-IDENTITY = 0x1018
-ERROR_CODE_402 = 0x603F
+DEVICE_TYPE: Final = 0x1000
+ERROR_REGISTER: Final = 0x1001
+COB_ID_SYNC: Final = 0x1005
+CONSUMER_HEARTBEAT_TIME: Final = 0x1016
+PRODUCER_HEARTBEAT_TIME: Final = 0x1017
+IDENTITY: Final = 0x1018
+ERROR_CODE_402: Final = 0x603F
 COMMUNICATION_AREA = (0x1000, 0x1FFF)
-SYNC_MAX_LENGTH = 1  # SYNC carries no data or a 1-byte counter
+SYNC_MAX_LENGTH: Final = 1  # SYNC carries no data or a 1-byte counter
 BOOT_UP = bytes([NmtState.INITIALISING])
-EMCY_PDO_LENGTH = 0x8210  # PDO not processed due to length error
-EMCY_REGISTER_COMMUNICATION = 0x10
-STANDARD_MASK = 0x7FF
+EMCY_PDO_LENGTH: Final = 0x8210  # PDO not processed due to length error
+EMCY_REGISTER_COMMUNICATION: Final = 0x10
+STANDARD_MASK: Final = 0x7FF
 
 
 class CanopenDevice:

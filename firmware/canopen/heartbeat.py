@@ -13,12 +13,13 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Final
 
-HEARTBEAT_LENGTH = 1
-CONSUMER_NODE_SHIFT = 16
-CONSUMER_NODE_MASK = 0xFF
-CONSUMER_TIME_MASK = 0xFFFF
-MS_PER_S = 1000.0
+HEARTBEAT_LENGTH: Final = 1
+CONSUMER_NODE_SHIFT: Final = 16
+CONSUMER_NODE_MASK: Final = 0xFF
+CONSUMER_TIME_MASK: Final = 0xFFFF
+MS_PER_S: Final = 1000.0
 
 
 def consumer_entry(node_id: int, time_ms: int) -> int:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import enum
 from collections.abc import Callable
+from typing import Final
 
 
 class NmtState(enum.IntEnum):
@@ -32,8 +33,8 @@ class NmtCommand(enum.IntEnum):
     RESET_COMMUNICATION = 0x82
 
 
-NMT_FRAME_LENGTH = 2
-NMT_ALL_NODES = 0
+NMT_FRAME_LENGTH: Final = 2
+NMT_ALL_NODES: Final = 0
 
 _NEXT_STATE = {
     NmtCommand.START: NmtState.OPERATIONAL,

@@ -18,6 +18,7 @@ import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Final
 
 from canopen.objectdictionary import ODArray, ODRecord, ODVariable, import_od
 from canopen.objectdictionary import datatypes as dt
@@ -102,7 +103,7 @@ def _entry_of(var: ODVariable) -> Entry:
 #: keeps whether its default is relative to the node id (`$NODEID+0x180`, which the canopen
 #: parser resolves to 0x180 + node id), with the node id it was parsed for.
 _parsed: dict[bytes, tuple[int, tuple[tuple[Entry, bool], ...]]] = {}
-PARSED_CACHE_SIZE = 64
+PARSED_CACHE_SIZE: Final = 64
 
 
 def _parse(eds_path: Path | str, node_id: int) -> tuple[Entry, ...]:

@@ -20,27 +20,28 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Callable
+from typing import Final
 
 from canbench.firmware.canopen import sdo_abort
 from canbench.firmware.canopen.object_dictionary import EdsError, Entry, ObjectDictionary
 from canbench.firmware.canopen.sdo_abort import SdoAbort
 
-RPDO_COMM_BASE = 0x1400
-RPDO_MAP_BASE = 0x1600
-TPDO_COMM_BASE = 0x1800
-TPDO_MAP_BASE = 0x1A00
-SUB_COB_ID = 1
-SUB_TRANSMISSION_TYPE = 2
-COB_ID_INVALID = 1 << 31
-COB_ID_NO_RTR = 1 << 30
-COB_ID_EXTENDED = 1 << 29
-COB_ID_MASK_11BIT = 0x7FF
-SYNC_TYPE_MIN = 1
-SYNC_TYPE_MAX = 240
+RPDO_COMM_BASE: Final = 0x1400
+RPDO_MAP_BASE: Final = 0x1600
+TPDO_COMM_BASE: Final = 0x1800
+TPDO_MAP_BASE: Final = 0x1A00
+SUB_COB_ID: Final = 1
+SUB_TRANSMISSION_TYPE: Final = 2
+COB_ID_INVALID: Final = 1 << 31
+COB_ID_NO_RTR: Final = 1 << 30
+COB_ID_EXTENDED: Final = 1 << 29
+COB_ID_MASK_11BIT: Final = 0x7FF
+SYNC_TYPE_MIN: Final = 1
+SYNC_TYPE_MAX: Final = 240
 ASYNC_TYPES = (254, 255)
-MAP_INDEX_SHIFT = 16
-MAP_SUB_SHIFT = 8
-MAP_BYTE_MASK = 0xFF
+MAP_INDEX_SHIFT: Final = 16
+MAP_SUB_SHIFT: Final = 8
+MAP_BYTE_MASK: Final = 0xFF
 
 #: a guard returning True locks PDO communication parameters (device state forbids changes)
 ConfigGuard = Callable[[], bool]

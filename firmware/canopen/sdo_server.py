@@ -14,30 +14,31 @@ are answered with "unsupported access" (segmented initiate) or "command specifie
 from __future__ import annotations
 
 import struct
+from typing import Final
 
 from canbench.firmware.canopen import sdo_abort
 from canbench.firmware.canopen.object_dictionary import ObjectDictionary
 from canbench.firmware.canopen.sdo_abort import SdoAbort
 
-SDO_FRAME_LENGTH = 8
-EXPEDITED_MAX_BYTES = 4
-CS_SHIFT = 5
+SDO_FRAME_LENGTH: Final = 8
+EXPEDITED_MAX_BYTES: Final = 4
+CS_SHIFT: Final = 5
 # client command specifiers
-CCS_DOWNLOAD_SEGMENT = 0
-CCS_INITIATE_DOWNLOAD = 1
-CCS_INITIATE_UPLOAD = 2
-CCS_UPLOAD_SEGMENT = 3
-CCS_ABORT = 4
-CCS_BLOCK_UPLOAD = 5
-CCS_BLOCK_DOWNLOAD = 6
+CCS_DOWNLOAD_SEGMENT: Final = 0
+CCS_INITIATE_DOWNLOAD: Final = 1
+CCS_INITIATE_UPLOAD: Final = 2
+CCS_UPLOAD_SEGMENT: Final = 3
+CCS_ABORT: Final = 4
+CCS_BLOCK_UPLOAD: Final = 5
+CCS_BLOCK_DOWNLOAD: Final = 6
 # server command bytes
-SCS_INITIATE_DOWNLOAD_RESPONSE = 0x60
-SCS_INITIATE_UPLOAD_EXPEDITED = 0x43  # scs 2, e = 1, s = 1; n goes in bits 3-2
-SCS_ABORT = 0x80
-FLAG_EXPEDITED = 0x02
-FLAG_SIZE_INDICATED = 0x01
-UNUSED_SHIFT = 2
-UNUSED_MASK = 0x3
+SCS_INITIATE_DOWNLOAD_RESPONSE: Final = 0x60
+SCS_INITIATE_UPLOAD_EXPEDITED: Final = 0x43  # scs 2, e = 1, s = 1; n goes in bits 3-2
+SCS_ABORT: Final = 0x80
+FLAG_EXPEDITED: Final = 0x02
+FLAG_SIZE_INDICATED: Final = 0x01
+UNUSED_SHIFT: Final = 2
+UNUSED_MASK: Final = 0x3
 
 _HEADER = struct.Struct("<BHB")
 _ABORT = struct.Struct("<BHBI")

@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 import struct
 from collections.abc import Callable
+from typing import Final
 
 import can
 
@@ -29,17 +30,17 @@ from canbench.firmware.ckbot.protocol import COMMAND_BASE, check_node_id, positi
 from canbench.firmware.runtime.hal.can import data_frame
 from canbench.firmware.runtime.mcu import Mcu
 
-MOCAP_ID = 0x050
-STEERING_STATE_ID = 0x051
+MOCAP_ID: Final = 0x050
+STEERING_STATE_ID: Final = 0x051
 MOCAP = struct.Struct("<iBB")
 STEERING_STATE = struct.Struct("<hhB")
-MOCAP_TRACKED = 0x01
-STATE_STEERING_ON = 0x01
-STATE_FRESH = 0x02
-STATE_AT_LIMIT = 0x04
-UM_PER_M = 1e6
-TEN_UM_PER_M = 1e5
-INT16_MAX = 0x7FFF
+MOCAP_TRACKED: Final = 0x01
+STATE_STEERING_ON: Final = 0x01
+STATE_FRESH: Final = 0x02
+STATE_AT_LIMIT: Final = 0x04
+UM_PER_M: Final = 1e6
+TEN_UM_PER_M: Final = 1e5
+INT16_MAX: Final = 0x7FFF
 
 
 def mocap_payload(h_m: float, sequence: int, tracked: bool = True) -> bytes:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import Final
 
 import can
 
@@ -73,10 +74,10 @@ from canbench.firmware.runtime.mcu import Mcu
 from canbench.firmware.runtime.task import FirmwareTask
 
 RAD_S_PER_SPEED_UNIT = 2.0 * math.pi / 60.0 / SPEED_UNITS_PER_RPM
-INT16_MAX = 0x7FFF
-HEARTBEAT_MIN_MS = 50
-STATUS_MIN_MS = 5
-PERIOD_MAX_MS = 60_000
+INT16_MAX: Final = 0x7FFF
+HEARTBEAT_MIN_MS: Final = 50
+STATUS_MIN_MS: Final = 5
+PERIOD_MAX_MS: Final = 60_000
 
 
 def _clamp_i16(value: float) -> int:

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from importlib import resources
+from typing import Final
 
 from canbench.firmware.canopen import sdo_abort
 from canbench.firmware.canopen.device import CanopenDevice
@@ -52,40 +53,40 @@ from canbench.firmware.drive.safety import (
 )
 from canbench.firmware.runtime.mcu import Mcu
 
-ADC_CURRENT = "current"
-ADC_POT = "pot"
-QDEC_ENCODER = "encoder"
-PWM_MOTOR = "motor"
-EDS_FILE = "dd_drive.eds"
+ADC_CURRENT: Final = "current"
+ADC_POT: Final = "pot"
+QDEC_ENCODER: Final = "encoder"
+PWM_MOTOR: Final = "motor"
+EDS_FILE: Final = "dd_drive.eds"
 
-IDENTITY = 0x1018
-SUB_SERIAL = 4
-DIAGNOSTICS = 0x2000
-SUB_REJECTED = 1
-SUB_FAULTS = 2
-SUB_CLEAR = 3
-CONTROLWORD = 0x6040
-STATUSWORD = 0x6041
-MODES_OF_OPERATION = 0x6060
-MODES_DISPLAY = 0x6061
-POSITION_ACTUAL = 0x6064
-VELOCITY_ACTUAL = 0x606C
-TARGET_TORQUE = 0x6071
-MAX_TORQUE = 0x6072
-RATED_CURRENT = 0x6075
-RATED_TORQUE = 0x6076
-TORQUE_ACTUAL = 0x6077
-CURRENT_ACTUAL = 0x6078
-TORQUE_SLOPE = 0x6087
+IDENTITY: Final = 0x1018
+SUB_SERIAL: Final = 4
+DIAGNOSTICS: Final = 0x2000
+SUB_REJECTED: Final = 1
+SUB_FAULTS: Final = 2
+SUB_CLEAR: Final = 3
+CONTROLWORD: Final = 0x6040
+STATUSWORD: Final = 0x6041
+MODES_OF_OPERATION: Final = 0x6060
+MODES_DISPLAY: Final = 0x6061
+POSITION_ACTUAL: Final = 0x6064
+VELOCITY_ACTUAL: Final = 0x606C
+TARGET_TORQUE: Final = 0x6071
+MAX_TORQUE: Final = 0x6072
+RATED_CURRENT: Final = 0x6075
+RATED_TORQUE: Final = 0x6076
+TORQUE_ACTUAL: Final = 0x6077
+CURRENT_ACTUAL: Final = 0x6078
+TORQUE_SLOPE: Final = 0x6087
 
-MODE_PROFILE_TORQUE = 4
-MODE_CYCLIC_SYNC_TORQUE = 10
+MODE_PROFILE_TORQUE: Final = 4
+MODE_CYCLIC_SYNC_TORQUE: Final = 10
 SUPPORTED_MODES = (MODE_PROFILE_TORQUE, MODE_CYCLIC_SYNC_TORQUE)
-PERMILLE = 1000.0
-MILLI = 1000.0
-POT_POSITION_UNITS_PER_RAD = 1.0e4  # squeeze position 0x6064 in 1e-4 rad
-I16_MAX = 2**15 - 1
-I32_MAX = 2**31 - 1
+PERMILLE: Final = 1000.0
+MILLI: Final = 1000.0
+POT_POSITION_UNITS_PER_RAD: Final = 1.0e4  # squeeze position 0x6064 in 1e-4 rad
+I16_MAX: Final = 2**15 - 1
+I32_MAX: Final = 2**31 - 1
 
 
 def eds_path() -> str:

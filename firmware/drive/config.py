@@ -7,8 +7,9 @@ import tomllib
 from dataclasses import dataclass, fields
 from importlib import resources
 from pathlib import Path
+from typing import Final
 
-CONFIG_TOML = "config.toml"
+CONFIG_TOML: Final = "config.toml"
 INSTANCES = ("squeeze", "left", "right")
 POSITION_SENSORS = ("pot", "encoder")
 KALMAN_GAINS = ("steady", "full")

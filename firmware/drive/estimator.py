@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import functools
 import math
+from typing import Final
 
 import numpy as np
 from filterpy.common import Q_continuous_white_noise
@@ -26,8 +27,8 @@ from canbench.firmware.drive.config import DriveConfig
 from canbench.firmware.runtime.hal.adc import AdcChannel
 from canbench.firmware.runtime.hal.qdec import QuadratureDecoder
 
-STEADY_GAIN_TOLERANCE = 1e-12
-STEADY_GAIN_MAX_STEPS = 100_000
+STEADY_GAIN_TOLERANCE: Final = 1e-12
+STEADY_GAIN_MAX_STEPS: Final = 100_000
 
 
 def make_kalman_filter(period_s: float, q_rad2_s3: float, noise_rad: float) -> KalmanFilter:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Final
 
 from canbench.firmware.drive.app import (
     ADC_CURRENT,
@@ -28,7 +29,7 @@ from canbench.firmware.runtime.hal.qdec import QuadratureDecoder
 from canbench.firmware.runtime.mcu import Hal, Mcu
 from canbench.plant.world import World
 
-DECODER_MAX_EDGE_RATE_HZ = 1.0e6  # assumed: MCU quadrature timer input filter
+DECODER_MAX_EDGE_RATE_HZ: Final = 1.0e6  # assumed: MCU quadrature timer input filter
 
 
 @dataclass(frozen=True)

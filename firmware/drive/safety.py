@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
+from typing import Final
 
 from canbench.firmware.canopen.emcy import (
     ERROR_REGISTER_COMMUNICATION,
@@ -35,11 +36,13 @@ from canbench.firmware.canopen.emcy import (
 )
 from canbench.firmware.drive.config import DriveConfig
 
-EMCY_OVER_CURRENT = 0x2310
-EMCY_SENSOR = 0x7300
-EMCY_INCREMENTAL_ENCODER = 0x7305
-EMCY_HEARTBEAT = 0x8130
-HIGH_CURRENT_FRACTION = 0.8  # a reading this close to the limit before a rail is an over-current
+EMCY_OVER_CURRENT: Final = 0x2310
+EMCY_SENSOR: Final = 0x7300
+EMCY_INCREMENTAL_ENCODER: Final = 0x7305
+EMCY_HEARTBEAT: Final = 0x8130
+HIGH_CURRENT_FRACTION: Final = (
+    0.8  # a reading this close to the limit before a rail is an over-current
+)
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,8 @@ the node on GripperStatus. RESET_FAULT from the host clears it once every drive 
 
 from __future__ import annotations
 
+from typing import Final
+
 from canbench.firmware.canopen.cob_id import HEARTBEAT_BASE
 from canbench.firmware.canopen.nmt_slave import NmtState
 from canbench.firmware.runtime.hal.can import data_frame
@@ -35,7 +37,7 @@ from canbench.firmware.supervisor.host_interface import (
     Rejected,
 )
 
-EMCY_NO_ERROR = 0x0000
+EMCY_NO_ERROR: Final = 0x0000
 GRASP_TYPE_CODES = {None: 0, GraspType.SQUEEZING: 1, GraspType.ACQUISITIVE: 2}
 _FAULT_REASONS = {"lost": Reason.HEARTBEAT_LOST, "reset": Reason.HEARTBEAT_LOST}
 

@@ -27,6 +27,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
+from typing import Final
 
 import can
 
@@ -48,18 +49,18 @@ from canbench.firmware.runtime.hal.can import data_frame
 from canbench.firmware.supervisor.config import BusParams
 
 # -- CiA 402 objects and words ------------------------------------------------------------------
-OD_MODES_OF_OPERATION = 0x6060
-OD_MODES_DISPLAY = 0x6061
-OD_RATED_TORQUE = 0x6076
+OD_MODES_OF_OPERATION: Final = 0x6060
+OD_MODES_DISPLAY: Final = 0x6061
+OD_RATED_TORQUE: Final = 0x6076
 
-CW_DISABLE_VOLTAGE = 0x0000
-CW_SHUTDOWN = 0x0006
-CW_SWITCH_ON = 0x0007
-CW_ENABLE_OPERATION = 0x000F
-CW_FAULT_RESET = 0x0080
+CW_DISABLE_VOLTAGE: Final = 0x0000
+CW_SHUTDOWN: Final = 0x0006
+CW_SWITCH_ON: Final = 0x0007
+CW_ENABLE_OPERATION: Final = 0x000F
+CW_FAULT_RESET: Final = 0x0080
 
-STATUS_MASK_SHORT = 0x004F
-STATUS_MASK_LONG = 0x006F
+STATUS_MASK_SHORT: Final = 0x004F
+STATUS_MASK_LONG: Final = 0x006F
 
 
 class Cia402State(Enum):
@@ -110,20 +111,20 @@ TPDO1 = struct.Struct("<Hhi")  # statusword 0x6041, torque actual 0x6077, positi
 TPDO2 = struct.Struct("<ih")  # velocity actual 0x606C, current actual 0x6078
 EMCY = struct.Struct("<HB5s")  # error code, error register 0x1001, manufacturer bytes
 NMT_FRAME = struct.Struct("<BB")
-HEARTBEAT_LENGTH = 1
-PERMILLE = 1000
+HEARTBEAT_LENGTH: Final = 1
+PERMILLE: Final = 1000
 
 # -- expedited SDO client (CiA 301 7.2.4) -------------------------------------------------------
-SDO_LENGTH = 8
+SDO_LENGTH: Final = 8
 SDO_HEADER = struct.Struct("<BHB")
 CCS_DOWNLOAD_EXPEDITED = {1: 0x2F, 2: 0x2B, 4: 0x23}  # ccs 1, e = 1, s = 1, n = 4 - size
-CCS_UPLOAD = 0x40
-SCS_DOWNLOAD_RESPONSE = 0x60
-SCS_UPLOAD_EXPEDITED_MASK = 0xE3
-SCS_UPLOAD_EXPEDITED = 0x43
-SCS_ABORT = 0x80
-UPLOAD_UNUSED_SHIFT = 2
-UPLOAD_UNUSED_MASK = 0x3
+CCS_UPLOAD: Final = 0x40
+SCS_DOWNLOAD_RESPONSE: Final = 0x60
+SCS_UPLOAD_EXPEDITED_MASK: Final = 0xE3
+SCS_UPLOAD_EXPEDITED: Final = 0x43
+SCS_ABORT: Final = 0x80
+UPLOAD_UNUSED_SHIFT: Final = 2
+UPLOAD_UNUSED_MASK: Final = 0x3
 
 
 class DrivePhase(Enum):

@@ -7,9 +7,9 @@ import tomllib
 from dataclasses import dataclass, fields, replace
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
-CONFIG_TOML = "config.toml"
+CONFIG_TOML: Final = "config.toml"
 
 
 class SupervisorConfigError(ValueError):

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Final
 
 from canbench.plant.can.crc import (
     CRC15_POLY,
@@ -44,49 +45,49 @@ from canbench.plant.can.crc import (
 )
 from canbench.plant.can.crc import classic_crc15 as classic_crc15
 
-NS_PER_S = 1_000_000_000
+NS_PER_S: Final = 1_000_000_000
 
 # Frame-level constants in bits. Error and overload frames are modelled without
 # superposition: one node's 6-bit flag; other nodes' flags can overlap it to up to
 # ERROR_FLAG_MAX_BITS (12) bits, see ERROR_FRAME_MAX_BITS for that worst case.
-ERROR_FLAG_BITS = 6
-ERROR_FLAG_MAX_BITS = 12
-ERROR_DELIMITER_BITS = 8
-ERROR_FRAME_BITS = ERROR_FLAG_BITS + ERROR_DELIMITER_BITS  # 14
-ERROR_FRAME_MAX_BITS = ERROR_FLAG_MAX_BITS + ERROR_DELIMITER_BITS  # 20
-OVERLOAD_FLAG_BITS = 6
-OVERLOAD_DELIMITER_BITS = 8
-OVERLOAD_FRAME_BITS = OVERLOAD_FLAG_BITS + OVERLOAD_DELIMITER_BITS  # 14
-INTERMISSION_BITS = 3
-SUSPEND_TRANSMISSION_BITS = 8  # an error-passive transmitter's extra wait after intermission
-EOF_BITS = 7
+ERROR_FLAG_BITS: Final = 6
+ERROR_FLAG_MAX_BITS: Final = 12
+ERROR_DELIMITER_BITS: Final = 8
+ERROR_FRAME_BITS: Final = ERROR_FLAG_BITS + ERROR_DELIMITER_BITS  # 14
+ERROR_FRAME_MAX_BITS: Final = ERROR_FLAG_MAX_BITS + ERROR_DELIMITER_BITS  # 20
+OVERLOAD_FLAG_BITS: Final = 6
+OVERLOAD_DELIMITER_BITS: Final = 8
+OVERLOAD_FRAME_BITS: Final = OVERLOAD_FLAG_BITS + OVERLOAD_DELIMITER_BITS  # 14
+INTERMISSION_BITS: Final = 3
+SUSPEND_TRANSMISSION_BITS: Final = 8  # an error-passive transmitter's extra wait after intermission
+EOF_BITS: Final = 7
 
 # Linux include/linux/can/length.h field sizes, used by `worst_case_bits`.
-CAN_FRAME_HEADER_SFF_BITS = 19  # SOF, 11 id, RTR, IDE, r0, 4 DLC
-CAN_FRAME_HEADER_EFF_BITS = 39  # SOF, 11 id-A, SRR, IDE, 18 id-B, RTR, r1, r0, 4 DLC
-CAN_FRAME_CRC_FIELD_BITS = 16  # CRC-15 + delimiter
-CAN_FRAME_FOOTER_BITS = 9  # ACK slot, ACK delimiter, 7 EOF
+CAN_FRAME_HEADER_SFF_BITS: Final = 19  # SOF, 11 id, RTR, IDE, r0, 4 DLC
+CAN_FRAME_HEADER_EFF_BITS: Final = 39  # SOF, 11 id-A, SRR, IDE, 18 id-B, RTR, r1, r0, 4 DLC
+CAN_FRAME_CRC_FIELD_BITS: Final = 16  # CRC-15 + delimiter
+CAN_FRAME_FOOTER_BITS: Final = 9  # ACK slot, ACK delimiter, 7 EOF
 
-CRC15_BITS = 15
+CRC15_BITS: Final = 15
 # After the stuffed region of a classic frame: CRC delimiter, ACK slot, ACK delimiter, EOF,
 # intermission.
-_CLASSIC_TAIL_BITS = 1 + 1 + 1 + EOF_BITS + INTERMISSION_BITS  # 13
+_CLASSIC_TAIL_BITS: Final = 1 + 1 + 1 + EOF_BITS + INTERMISSION_BITS  # 13
 # After the CRC delimiter of an FD frame (always at the nominal rate).
-_FD_NOMINAL_TAIL_BITS = 1 + 1 + EOF_BITS + INTERMISSION_BITS  # 12
+_FD_NOMINAL_TAIL_BITS: Final = 1 + 1 + EOF_BITS + INTERMISSION_BITS  # 12
 # FD CRC field incl. stuff count, fixed stuff bits and CRC delimiter (kernel: 28 / 33).
-_FD_CRC17_FIELD_BITS = 4 + 17 + 6 + 1
-_FD_CRC21_FIELD_BITS = 4 + 21 + 7 + 1
-_FD_CRC17_FIXED_STUFF = 6
-_FD_CRC21_FIXED_STUFF = 7
+_FD_CRC17_FIELD_BITS: Final = 4 + 17 + 6 + 1
+_FD_CRC21_FIELD_BITS: Final = 4 + 21 + 7 + 1
+_FD_CRC17_FIXED_STUFF: Final = 6
+_FD_CRC21_FIXED_STUFF: Final = 7
 # Unstuffed bits from SOF through BRS.
-_FD_SFF_PREFIX_BITS = 17
-_FD_EFF_PREFIX_BITS = 36
+_FD_SFF_PREFIX_BITS: Final = 17
+_FD_EFF_PREFIX_BITS: Final = 36
 
 FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
 _FD_DLC_OF_LENGTH = {n: code for code, n in enumerate(FD_LENGTHS)}
 
-MAX_STANDARD_ID = 0x7FF
-MAX_EXTENDED_ID = 0x1FFF_FFFF
+MAX_STANDARD_ID: Final = 0x7FF
+MAX_EXTENDED_ID: Final = 0x1FFF_FFFF
 
 _GRAY3 = (0b000, 0b001, 0b011, 0b010, 0b110, 0b111, 0b101, 0b100)
 

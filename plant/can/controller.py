@@ -13,7 +13,7 @@ from bisect import insort
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Final
 
 import can
 
@@ -24,7 +24,7 @@ from canbench.plant.can.tx_queue_full import TxQueueFull
 if TYPE_CHECKING:
     from canbench.plant.can.wire import CanWire
 
-CAN_EFF_MASK = 0x1FFFFFFF
+CAN_EFF_MASK: Final = 0x1FFFFFFF
 MAILBOX_ORDERS = ("id", "fifo")
 
 

@@ -11,16 +11,17 @@ the same padding trick.
 from __future__ import annotations
 
 from functools import cache
+from typing import Final
 
 # Generator polynomials without the x^width term (ISO 11898-1, Bosch CAN 2.0 / CAN FD 1.0).
-CRC15_POLY = 0x4599  # x^15 + x^14 + x^10 + x^8 + x^7 + x^4 + x^3 + 1
-CRC17_POLY = 0x1685B  # x^17 + x^16 + x^14 + x^13 + x^11 + x^6 + x^4 + x^3 + x + 1
-CRC21_POLY = 0x102899  # x^21 + x^20 + x^13 + x^11 + x^7 + x^4 + x^3 + 1
+CRC15_POLY: Final = 0x4599  # x^15 + x^14 + x^10 + x^8 + x^7 + x^4 + x^3 + 1
+CRC17_POLY: Final = 0x1685B  # x^17 + x^16 + x^14 + x^13 + x^11 + x^6 + x^4 + x^3 + x + 1
+CRC21_POLY: Final = 0x102899  # x^21 + x^20 + x^13 + x^11 + x^7 + x^4 + x^3 + 1
 
 # ISO CAN FD initialises the CRC-17/21 register with a 1 in its top bit (the non-ISO
 # Bosch CAN FD 1.0 used zero). Classic CRC-15 starts from zero.
-CRC17_INIT_ISO = 1 << 16
-CRC21_INIT_ISO = 1 << 20
+CRC17_INIT_ISO: Final = 1 << 16
+CRC21_INIT_ISO: Final = 1 << 20
 
 
 class CrcInputError(ValueError):

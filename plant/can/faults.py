@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import Enum
+from typing import Final
 
 import numpy as np
 
@@ -23,7 +24,7 @@ from canbench.plant.kernel import NS_PER_S, seconds_to_ns
 
 #: A corruption is detected no later than the CRC delimiter: the last 10 bits of a frame (ACK
 #: slot and delimiter, EOF, intermission are 12) are never the error point.
-_TRAILER_BITS = 12
+_TRAILER_BITS: Final = 12
 
 
 class FaultKind(Enum):

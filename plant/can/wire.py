@@ -17,6 +17,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import Enum
+from typing import Final
 
 import can
 
@@ -33,10 +34,10 @@ from canbench.plant.can.message import received_copy
 from canbench.plant.kernel import NS_PER_S, PRIORITY_WIRE, EventHandle, Kernel
 
 #: SocketCAN error-frame class bits (linux/can/error.h) used for the error frames the wire logs.
-CAN_ERR_PROT = 0x00000008
-CAN_ERR_BUSOFF = 0x00000040
-CAN_ERR_PROT_FORM_OR_BIT = 0x02  # data[2]: "bit stuffing / form error" family
-ERROR_PASSIVE_SUSPEND_BITS = 8
+CAN_ERR_PROT: Final = 0x00000008
+CAN_ERR_BUSOFF: Final = 0x00000040
+CAN_ERR_PROT_FORM_OR_BIT: Final = 0x02  # data[2]: "bit stuffing / form error" family
+ERROR_PASSIVE_SUSPEND_BITS: Final = 8
 
 
 class WireEventKind(Enum):

@@ -21,13 +21,14 @@ import tomllib
 from dataclasses import dataclass, fields
 from importlib import resources
 from pathlib import Path
+from typing import Final
 
 from canbench.plant.motors import DcMotorParams, load_motor_params
 from canbench.plant.sensors.current_sensor import CurrentSensorParams
 from canbench.plant.sensors.encoder import EncoderParams
 from canbench.plant.sensors.potentiometer import PotentiometerParams
 
-GRIPPER_TOML = "gripper.toml"
+GRIPPER_TOML: Final = "gripper.toml"
 
 
 class GripperConfigError(ValueError):

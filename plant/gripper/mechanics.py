@@ -53,6 +53,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Final
 
 import pymunk
 from pymunk._chipmunk import lib as _chipmunk
@@ -62,7 +63,7 @@ from canbench.plant.gripper.config import GripperConfig
 from canbench.plant.gripper.objects import ObjectSpec
 from canbench.plant.motors import DcMotor
 
-GRIPPER_GROUP = 1  # shapes of one group never collide with each other in pymunk
+GRIPPER_GROUP: Final = 1  # shapes of one group never collide with each other in pymunk
 
 
 @dataclass(frozen=True)

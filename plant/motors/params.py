@@ -6,8 +6,9 @@ import tomllib
 from dataclasses import dataclass, fields
 from importlib import resources
 from pathlib import Path
+from typing import Final
 
-MOTORS_TOML = "motors.toml"
+MOTORS_TOML: Final = "motors.toml"
 
 
 class MotorConfigError(ValueError):

@@ -9,9 +9,11 @@ be the sensor's own (as `kernel.rng(name)` or a spawned child gives it): a block
 
 from __future__ import annotations
 
+from typing import Final
+
 import numpy as np
 
-BLOCK_SAMPLES = 1024
+BLOCK_SAMPLES: Final = 1024
 
 
 class NormalStream:

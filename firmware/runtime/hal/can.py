@@ -9,6 +9,7 @@ classic 11-bit data frames firmware sends (a python-can Message, without its con
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
+from typing import Final
 
 import can
 
@@ -17,7 +18,7 @@ from canbench.plant.can.message import data_frame
 from canbench.plant.world import World
 
 __all__ = ["CanPeripheral", "data_frame"]
-DEFAULT_RX_FIFO_FRAMES = 64
+DEFAULT_RX_FIFO_FRAMES: Final = 64
 
 
 class CanPeripheral:
