@@ -14,6 +14,7 @@ from canbench.plant.can.bitstream import (
     FrameError,
     arbitration_key,
     classic_crc15,
+    classic_frame_bits,
     count_stuff_bits,
     frame_bits,
     frame_bitstream,
@@ -256,6 +257,23 @@ def test_classic_frame_is_its_real_bitstream(frame):
     assert fb.total_bits == len(wire) == fb.arbitration_bits
     assert fb.stuff_bits == len(stuffed) - len(region)
     assert fb.data_phase_bits == 0
+
+
+@given(ident=st.integers(0, 0x7FF), data=st.binary(max_size=8))
+def test_classic_fast_path_is_the_real_bitstream(ident, data):
+    # firmware's frames take classic_frame_bits: header state from a cache, then byte tables
+    wire = frame_bitstream(ident, data, is_extended=False, is_remote=False, dlc=len(data))
+    fb = classic_frame_bits(ident, data)
+    assert fb.total_bits == len(wire)
+    assert fb == frame_bits(ident, data)
+
+
+@pytest.mark.parametrize(("ident", "data"), [(0x800, b""), (-1, b"\x01"), (0x123, bytes(9))])
+def test_classic_fast_path_refuses_what_frame_bits_refuses(ident, data):
+    with pytest.raises(FrameError):
+        frame_bits(ident, data)
+    with pytest.raises(FrameError):
+        classic_frame_bits(ident, data)
 
 
 @given(classic_frames)

@@ -42,6 +42,7 @@ from canbench.plant.can.crc import (
     CRC21_INIT_ISO,
     CRC21_POLY,
     crc_of_int,
+    crc_table,
 )
 from canbench.plant.can.crc import classic_crc15 as classic_crc15
 
@@ -124,30 +125,34 @@ class FrameBits:
         return -(-num // (bitrate_bps * data_bitrate_bps))
 
 
-def _build_stuff_table() -> tuple[int, ...]:
-    """Stuffing state machine over whole bytes: entry [state << 8 | byte] = state' << 2 | n.
+def _build_stuff_table(chunk_bits: int = 8) -> tuple[int, ...]:
+    """Stuffing state machine over chunks of bits: [state << c | chunk] = state' << (c + 2) | n.
 
     state = last_bit * 5 + run, run 0..4 the length of the current run of last_bit on the
-    wire (0 only before the first bit); n is the stuff bits (0..2) the byte produces.
+    wire (0 only before the first bit); n is the stuff bits (0..2) the chunk produces. An
+    entry shifted right by 2 is the next state already shifted for the next chunk's index.
     """
     table = []
     for state in range(10):
-        for byte in range(256):
+        for chunk in range(1 << chunk_bits):
             last, run = divmod(state, 5)
             n = 0
-            for i in range(7, -1, -1):
-                bit = (byte >> i) & 1
+            for i in range(chunk_bits - 1, -1, -1):
+                bit = (chunk >> i) & 1
                 run = run + 1 if bit == last else 1
                 last = bit
                 if run == 5:  # insert the complement; it starts the next run
                     n += 1
                     last ^= 1
                     run = 1
-            table.append((last * 5 + run) << 10 | n)
+            table.append((last * 5 + run) << (chunk_bits + 2) | n)
     return tuple(table)
 
 
-_STUFF_TABLE = _build_stuff_table()
+_STUFF_TABLE: Final = _build_stuff_table()
+#: the last 7 bits of a classic frame's CRC-15 (its first 8 go through _STUFF_TABLE)
+_STUFF_TABLE_7: Final = _build_stuff_table(7)
+_CRC15_TABLE: Final = crc_table(CRC15_POLY, CRC15_BITS)
 
 
 _FRAME_BITS_VALUES: dict[tuple[int, int, int, int], FrameBits] = {}
@@ -173,7 +178,12 @@ def count_stuff_bits(bits: str) -> int:
 
 
 def _count_stuff_int(value: int, length: int) -> int:
-    """Dynamic stuff bits of the length-bit MSB-first sequence held in value.
+    """Dynamic stuff bits of the length-bit MSB-first sequence held in value."""
+    return _stuff_state(value, length)[1]
+
+
+def _stuff_state(value: int, length: int) -> tuple[int, int]:
+    """(state after the sequence, shifted for `_STUFF_TABLE`'s index; its stuff bits).
 
     After five equal bits a complementary bit is inserted and counts toward the next run,
     so the count is a state machine, run here a byte at a time from `_STUFF_TABLE`. The
@@ -191,7 +201,7 @@ def _count_stuff_int(value: int, length: int) -> int:
         entry = table[state | byte]
         count += entry & 3
         state = entry >> 2
-    return count
+    return state, count
 
 
 def _check_id(arbitration_id: int, is_extended: bool) -> None:
@@ -295,6 +305,41 @@ def _frame_bits(
     width = nbits + CRC15_BITS
     stuff = _count_stuff_int((message << CRC15_BITS) | crc, width)
     total = width + stuff + _CLASSIC_TAIL_BITS
+    return _frame_bits_value(total, 0, stuff, 0)
+
+
+#: (id << 4 | data length) -> (CRC register, stuffing state, stuff bits) after SOF..DLC of a
+#: classic data frame with an 11-bit id (at most 2048 x 9 entries)
+_BASE_HEADERS: dict[int, tuple[int, int, int]] = {}
+
+
+def classic_frame_bits(arbitration_id: int, data: bytes) -> FrameBits:
+    """`frame_bits(arbitration_id, data)` of a classic data frame with an 11-bit id, DLC =
+    len(data): the frames firmware sends. The CRC register and the stuffing state after the
+    header come from a cache; the data bytes and the CRC then run through the byte tables, so
+    a new payload costs a few table lookups a byte instead of the whole frame's arithmetic."""
+    n = len(data)
+    if n > 8:
+        raise FrameError(f"classic CAN data is 0..8 bytes, got {n} (use is_fd for more)")
+    key = (arbitration_id << 4) | n
+    header = _BASE_HEADERS.get(key)
+    if header is None:
+        _check_id(arbitration_id, False)
+        bits = _classic_header(arbitration_id, data, False, False, None)
+        state, stuff = _stuff_state(bits, CAN_FRAME_HEADER_SFF_BITS)
+        crc = crc_of_int(bits, CAN_FRAME_HEADER_SFF_BITS, CRC15_POLY, CRC15_BITS)
+        header = _BASE_HEADERS[key] = (crc, state, stuff)
+    crc, state, stuff = header
+    crc_table, stuff_table = _CRC15_TABLE, _STUFF_TABLE
+    for byte in data:
+        crc = ((crc << 8) & 0x7FFF) ^ crc_table[(crc >> 7) ^ byte]
+        entry = stuff_table[state | byte]
+        stuff += entry & 3
+        state = entry >> 2
+    entry = stuff_table[state | (crc >> 7)]  # the CRC's first 8 bits, then its last 7
+    stuff += entry & 3
+    stuff += _STUFF_TABLE_7[(entry >> 3) | (crc & 0x7F)] & 3
+    total = CAN_FRAME_HEADER_SFF_BITS + 8 * n + CRC15_BITS + stuff + _CLASSIC_TAIL_BITS
     return _frame_bits_value(total, 0, stuff, 0)
 
 

@@ -17,7 +17,12 @@ from typing import TYPE_CHECKING, Final
 
 import can
 
-from canbench.plant.can.bitstream import FrameBits, arbitration_key, frame_bits
+from canbench.plant.can.bitstream import (
+    FrameBits,
+    arbitration_key,
+    classic_frame_bits,
+    frame_bits,
+)
 from canbench.plant.can.fault_confinement import ErrorCounters, ErrorState
 from canbench.plant.can.tx_queue_full import TxQueueFull
 
@@ -73,6 +78,16 @@ def _priority(request: TxRequest) -> tuple[int, int]:
 
 def frame_bits_of(msg: can.Message) -> FrameBits:
     """The exact bit count of a python-can message, validating it on the way."""
+    if not (
+        msg.is_extended_id
+        or msg.is_remote_frame
+        or msg.is_fd
+        or msg.bitrate_switch
+        or msg.error_state_indicator
+    ):
+        data = bytes(msg.data)
+        if msg.dlc == len(data):
+            return classic_frame_bits(msg.arbitration_id, data)
     return frame_bits(
         msg.arbitration_id,
         bytes(msg.data) if not msg.is_remote_frame else b"",

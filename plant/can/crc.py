@@ -29,7 +29,7 @@ class CrcInputError(ValueError):
 
 
 @cache
-def _table(poly: int, width: int) -> tuple[int, ...]:
+def crc_table(poly: int, width: int) -> tuple[int, ...]:
     """Byte-wise table: the register after shifting byte i through it from (i << (width-8))."""
     top = 1 << (width - 1)
     mask = (1 << width) - 1
@@ -48,7 +48,7 @@ def crc_of_int(value: int, nbits: int, poly: int, width: int, init: int = 0) -> 
         if nbits < width:
             return _crc_bitwise(value, nbits, poly, width, init)
         value ^= init << (nbits - width)
-    table = _table(poly, width)
+    table = crc_table(poly, width)
     shift = width - 8
     mask = (1 << width) - 1
     crc = 0
