@@ -1,6 +1,7 @@
 """Real-time factor of the full gripper bench, and where the time goes.
 
-Everything runs at its stated rate: the plant at `plant_rate_hz`, each drive's fast loop,
+Everything runs at its stated rate: the plant at `plant_rate_hz` (its motor currents; pymunk at
+`solver_period_s` of plant/config/gripper.toml, 1 kHz), each drive's fast loop,
 estimator and communication poll at the rates in firmware/drive/config.toml, the supervisor's
 SYNC/control cycle at `sync_hz`, heartbeats and host status; every frame crosses the timed
 wire (arbitration, exact stuffed bit length, delivery through each controller's filters).
@@ -26,6 +27,7 @@ from pathlib import Path
 import can
 
 from canbench.busdrivers.registry import use_world
+from canbench.plant.gripper import load_gripper_config
 from canbench.plant.world import World
 from canbench.tools.benches.gripper import GripperScenario
 from canbench.tools.build_info import core_build
@@ -87,10 +89,12 @@ def main(argv: list[str] | None = None) -> int:
         "sync_hz": args.sync_hz,
     }
     sim_s, wall_s, result = measure(args.seconds, params)
+    solver_hz = min(args.plant_rate_hz, 1.0 / load_gripper_config().solver.solver_period_s)
     print(
         f"gripper bench: {sim_s:.1f} s simulated in {wall_s:.2f} s wall: "
         f"real-time factor {sim_s / wall_s:.2f}x "
-        f"(plant {args.plant_rate_hz:.0f} Hz, SYNC {args.sync_hz:.0f} Hz; "
+        f"(plant {args.plant_rate_hz:.0f} Hz, pymunk {solver_hz:.0f} Hz, "
+        f"SYNC {args.sync_hz:.0f} Hz; "
         f"grasped={result['grasped']}, phase={result['phase']}; core {core_build()})"
     )
     if args.profile:
