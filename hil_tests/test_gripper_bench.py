@@ -212,3 +212,14 @@ def test_grasp_survey_runs_cases_and_exits_nonzero_on_a_failure(capsys):
     assert code == 1
     assert "FAIL sphere inside seed 0: phase" in out
     assert "total 0/1 (y_mm=200;" in out
+
+
+@pytest.mark.parametrize("setting", ["bogus=1", "plant_rate_hz=fast", "object=teapot"])
+def test_grasp_survey_refuses_a_bad_setting_with_a_message(setting, capsys):
+    from canbench.tools.benchmarks.grasp_survey import main
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--seeds", "1", "--objects", "sphere", "--poses", "inside", "--set", setting])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "error:" in err and "Traceback" not in err

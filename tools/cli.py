@@ -106,7 +106,8 @@ def _bitrate(text: str) -> int:
     return value
 
 
-def _key_value(text: str) -> tuple[str, str]:
+def key_value(text: str) -> tuple[str, str]:
+    """argparse type of a `--set KEY=VALUE` option (scenario parameters)."""
     key, sep, value = text.partition("=")
     if not sep or not key.strip():
         raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
@@ -145,7 +146,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--duration", type=_positive_float, metavar="S", help="virtual seconds")
     run.add_argument("--seed", type=int, default=0, help="seed of every random source (0)")
     run.add_argument(
-        "--set", dest="params", type=_key_value, action="append", default=[],
+        "--set", dest="params", type=key_value, action="append", default=[],
         metavar="KEY=VALUE", help="scenario parameter (repeatable; see `canbench list`)",
     )  # fmt: skip
     run.add_argument("--log", type=Path, metavar="FILE", help="record the bus: .log, .asc, .blf")

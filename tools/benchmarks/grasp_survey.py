@@ -20,7 +20,9 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
+from canbench.tools.cli import key_value
 from canbench.tools.runner import RunOptions, run_scenario
+from canbench.tools.scenario import ScenarioError
 
 OBJECTS = ("sphere", "poly12", "poly16", "cube", "bar")
 POSES = ("inside", "outside")
@@ -95,30 +97,28 @@ def _seeds(text: str) -> range:
         raise argparse.ArgumentTypeError(f"expected N or FIRST-END, got {text!r}") from None
 
 
-def _key_value(text: str) -> tuple[str, str]:
-    key, sep, value = text.partition("=")
-    if not sep or not key.strip():
-        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
-    return key.strip(), value.strip()
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=_seeds, default=range(10), help="N or FIRST-END")
     parser.add_argument("--objects", default=",".join(OBJECTS))
     parser.add_argument("--poses", default=",".join(POSES))
-    parser.add_argument("--set", dest="params", type=_key_value, action="append", default=[])
+    parser.add_argument("--set", dest="params", type=key_value, action="append", default=[])
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     args = parser.parse_args(argv)
     extra = dict(args.params)
+    if {"object", "pose"} & extra.keys():
+        parser.error("the survey sets object and pose itself: use --objects and --poses")
     groups = [(o, p) for o in args.objects.split(",") for p in args.poses.split(",")]
     unknown = {o for o, _ in groups} - set(OBJECTS) | {p for _, p in groups} - set(POSES)
     if unknown:
         parser.error(f"unknown object or pose: {', '.join(sorted(unknown))}")
     cases = [(o, p, seed, extra) for o, p in groups for seed in args.seeds]
     start = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-        outcomes = list(pool.map(run_case, cases))
+    try:
+        with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+            outcomes = list(pool.map(run_case, cases))
+    except ScenarioError as exc:  # a bad --set: the first case says so for all of them
+        parser.error(str(exc))
     passed = 0
     rows: dict[tuple[str, str], list[float]] = {group: [] for group in groups}
     totals: dict[tuple[str, str], int] = {group: 0 for group in groups}
