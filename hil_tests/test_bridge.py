@@ -1,7 +1,7 @@
 """Bridging a simulated wire to other python-can buses, both directions, in real time."""
 
-import os
 import socket
+import time
 
 import can
 import pytest
@@ -85,10 +85,11 @@ def test_frames_the_bridge_cannot_carry_are_counted_not_fatal():
     bridge.start()
     try:
         feeder.send(can.Message(arbitration_id=0x900, is_extended_id=False, check=False))
-        for _ in range(100):
-            if bridge.rejected:
-                break
-            os.sched_yield()
+        # the bridge's reader thread takes the frame: give it wall time (a loaded CI machine
+        # may not schedule it within a hundred yields), bounded so a lost frame still fails
+        deadline = time.monotonic() + 10.0
+        while not bridge.rejected and time.monotonic() < deadline:
+            time.sleep(0.001)
             world.kernel.run_for(0.01)
         assert bridge.rejected == 1
     finally:
