@@ -62,6 +62,7 @@ def test_currents_advance_every_plant_step_the_mechanism_every_solver_period(con
     for _ in range(8):
         plant.step(dt_s)
         truths.append(plant.truth)
+    assert plant.mechanics.solver_steps == 4
     currents = [t.squeeze_current_a for t in truths]
     assert all(later != earlier for earlier, later in itertools.pairwise(currents))
     # pymunk stepped at the 2nd, 4th... plant step, not at the one after

@@ -112,6 +112,7 @@ class GripperMechanics:
         self._drive_sums = [0.0] * 6
         self._motor_steps = 0
         self._unsolved_s = 0.0
+        self.solver_steps = 0  # pymunk steps so far
         self._pinion_m = g.pinion_radius_m
         self._x_open_m = g.finger_x_m(g.full_opening_m)
         self._shape_names: dict[pymunk.Shape, str] = {}
@@ -297,6 +298,7 @@ class GripperMechanics:
         batch.write_forces()
         # 5. pymunk, then the mechanism back into the motors
         _chipmunk.cpSpaceStep(self._cp_space, h)
+        self.solver_steps += 1
         batch.read()
         x_open = self._x_open_m
         self.squeeze_motor.set_mechanical_state(

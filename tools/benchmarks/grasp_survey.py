@@ -121,9 +121,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(str(exc))
     passed = 0
     rows: dict[tuple[str, str], list[float]] = {group: [] for group in groups}
-    totals: dict[tuple[str, str], int] = {group: 0 for group in groups}
     for (obj, pose, seed, _), (why, firm_s) in zip(cases, outcomes, strict=True):
-        totals[(obj, pose)] += 1
         if why:
             print(f"FAIL {obj} {pose} seed {seed}: {'; '.join(why)}")
             continue
@@ -132,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'object':8} {'pose':8} {'firm':>7}  time to firm (s)")
     for (obj, pose), times in rows.items():
         span = f"{min(times):.2f}-{max(times):.2f}" if times else "-"
-        print(f"{obj:8} {pose:8} {len(times):>3}/{totals[(obj, pose)]:<3}  {span}")
+        print(f"{obj:8} {pose:8} {len(times):>3}/{len(args.seeds):<3}  {span}")
     wall_s = time.perf_counter() - start
     settings = ", ".join(f"{key}={value}" for key, value in extra.items()) or "defaults"
     print(f"total {passed}/{len(cases)} ({settings}; {wall_s:.0f} s wall)")

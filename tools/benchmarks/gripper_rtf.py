@@ -27,7 +27,6 @@ from pathlib import Path
 import can
 
 from canbench.busdrivers.registry import use_world
-from canbench.plant.gripper import load_gripper_config
 from canbench.plant.world import World
 from canbench.tools.benches.gripper import GripperScenario
 from canbench.tools.build_info import core_build
@@ -42,14 +41,18 @@ def build(params: dict) -> tuple[World, GripperScenario]:
     return world, scenario
 
 
-def measure(seconds: float, params: dict) -> tuple[float, float, dict]:
-    """Wall seconds for `seconds` of simulated time (after assembly), and the result."""
+def measure(seconds: float, params: dict) -> tuple[float, float, float, dict]:
+    """Wall seconds for `seconds` of simulated time (after assembly), pymunk's step rate over
+    them, and the result."""
     world, scenario = build(params)
     try:
+        mechanics = scenario.plant.mechanics
+        solver_steps = mechanics.solver_steps
         start = time.perf_counter()
         world.kernel.run_for(seconds)
         wall_s = time.perf_counter() - start
-        return seconds, wall_s, scenario.result()
+        solver_hz = (mechanics.solver_steps - solver_steps) / seconds
+        return seconds, wall_s, solver_hz, scenario.result()
     finally:
         scenario.close()
 
@@ -88,8 +91,7 @@ def main(argv: list[str] | None = None) -> int:
         "plant_rate_hz": args.plant_rate_hz,
         "sync_hz": args.sync_hz,
     }
-    sim_s, wall_s, result = measure(args.seconds, params)
-    solver_hz = min(args.plant_rate_hz, 1.0 / load_gripper_config().solver.solver_period_s)
+    sim_s, wall_s, solver_hz, result = measure(args.seconds, params)
     print(
         f"gripper bench: {sim_s:.1f} s simulated in {wall_s:.2f} s wall: "
         f"real-time factor {sim_s / wall_s:.2f}x "
