@@ -2,7 +2,7 @@
 
 import pytest
 
-from canbench.plant.kernel import NS_PER_S, Kernel, KernelError
+from canbench.plant.kernel import MAX_TIME_NS, NS_PER_S, Kernel, KernelError
 
 
 def test_events_run_in_time_order_then_in_scheduling_order():
@@ -74,6 +74,51 @@ def test_cancelled_events_do_not_run():
     assert seen == []
 
 
+def test_events_at_one_instant_keep_scheduling_order_through_cancels_and_new_arrivals():
+    kernel = Kernel()
+    seen = []
+
+    def first():
+        seen.append("first")
+        kernel.call_at(100, lambda: seen.append("scheduled while running"))
+        kernel.call_at(100, lambda: seen.append("before the rest"), priority=5)
+
+    kernel.call_at(100, first)
+    dropped = kernel.call_at(100, lambda: seen.append("cancelled"))
+    kernel.call_at(100, lambda: seen.append("third"))
+    dropped.cancel()
+    assert not dropped.pending
+    kernel.run_for(1e-6)
+    assert seen == ["first", "before the rest", "third", "scheduled while running"]
+
+
+def test_a_handle_cancels_only_its_own_event():
+    kernel = Kernel()
+    seen = []
+
+    def tick():
+        seen.append(kernel.now_ns)
+
+    old = kernel.call_at(100, tick)
+    kernel.run_for(1e-6)  # old has run
+    kernel.call_at(kernel.now_ns, tick)  # same callback, same priority, a later instant
+    new = kernel.call_at(2000, tick)
+    old.cancel()  # a no-op: it already ran
+    assert not old.pending and new.pending
+    kernel.run_for(1e-6)
+    assert seen == [100, 1000, 2000]
+
+
+def test_a_stopped_task_leaves_no_event_behind():
+    kernel = Kernel()
+    task = kernel.every(0.001, lambda: None)
+    kernel.run_for(0.0025)
+    task.stop()
+    assert kernel.next_event_ns() is None
+    kernel.run_for(0.01)
+    assert task.ticks == 3
+
+
 def test_random_streams_depend_on_seed_and_name_only():
     assert Kernel(1).rng("a").random() == Kernel(1).rng("a").random()
     assert Kernel(1).rng("a").random() != Kernel(1).rng("b").random()
@@ -88,6 +133,8 @@ def test_random_streams_depend_on_seed_and_name_only():
         lambda k: k.every(-1.0, lambda: None),
         lambda k: k.run_for(-1.0),
         lambda k: k.call_later(-0.1, lambda: None),
+        lambda k: k.call_at(MAX_TIME_NS + 1, lambda: None),
+        lambda k: k.call_at(0, lambda: None, priority=256),
     ],
 )
 def test_impossible_requests_are_clear_errors(bad):

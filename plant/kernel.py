@@ -4,9 +4,11 @@ Time is an integer count of nanoseconds, so no float drift accumulates over long
 ordered by (time, priority, sequence number): the sequence number is the order in which events
 were scheduled, which makes every run with the same seed replay the same order of events.
 
-The queue is a heap of plain ints, each event's key with those three packed into it, and a dict
-from key to callback. An int compares in one C call where a list entry took four (equality,
-then order, of its first items), and the heap's compares were a tenth of a gripper bench's run.
+The queue is a heap of distinct event keys, time and priority packed into one int, and a dict
+from each key to its callbacks in the order they were scheduled. The keys stay below 2**62, the
+machine-word ints compiled code computes with inline: a key that also packed a sequence number
+was a heap-allocated big int, and building, shifting, hashing and comparing those was a fifth
+of a gripper bench's run.
 
 The kernel is single-threaded by design; `lock` serialises access for code that drives it from
 other threads (python-can notifiers, the real-time pacer, bridges).
@@ -40,25 +42,32 @@ class KernelError(ValueError):
     """A kernel was asked for something impossible (time travel, a bad period)."""
 
 
-# An event's key: time_ns, then priority, then seq, each in its own bit field, so keys order as
-# the (time, priority, seq) tuples would.
+# An event's key: time_ns above priority, so keys order as the (time, priority) pairs would.
 # (Final: compiled, they are C constants rather than a module-dict lookup per event)
-_SEQ_BITS: Final = 40  # 1.1e12 events: 35 years of a 1 MHz event rate
 _PRIORITY_BITS: Final = 8
-_TIME_SHIFT: Final = _SEQ_BITS + _PRIORITY_BITS
 MAX_PRIORITY: Final = (1 << _PRIORITY_BITS) - 1
+#: the latest instant a key can hold as a machine-word int (2**54 ns: 208 days)
+MAX_TIME_NS: Final = (1 << (62 - _PRIORITY_BITS)) - 1
 
 
 def _time_of(key: int) -> int:
-    return key >> _TIME_SHIFT
+    return key >> _PRIORITY_BITS
 
 
 class EventHandle:
-    """What `call_at` returns: lets the caller cancel a pending event."""
+    """What `call_at` returns: lets the caller cancel a pending event.
 
-    def __init__(self, kernel: Kernel, key: int) -> None:
+    The handle is itself the queued callback, so it can never be mistaken for another event
+    scheduled later at the same instant with the same callback.
+    """
+
+    def __init__(self, kernel: Kernel, key: int, callback: Callable[[], None]) -> None:
         self._kernel = kernel
         self._key = key
+        self._callback = callback
+
+    def __call__(self) -> None:
+        self._callback()
 
     @property
     def time_ns(self) -> int:
@@ -66,10 +75,10 @@ class EventHandle:
 
     @property
     def pending(self) -> bool:
-        return self._key in self._kernel._callbacks
+        return self._kernel.is_pending(self._key, self)
 
     def cancel(self) -> None:
-        self._kernel.cancel(self._key)
+        self._kernel.cancel(self._key, self)
 
 
 class Kernel:
@@ -78,9 +87,9 @@ class Kernel:
     def __init__(self, seed: int = 0) -> None:
         self.seed = seed
         self.lock = threading.RLock()
-        self._queue: list[int] = []  # a heap of event keys
-        self._callbacks: dict[int, Callable[[], None]] = {}  # pending events only
-        self._seq = 0
+        self._queue: list[int] = []  # a heap of the distinct keys of pending events
+        #: key -> the callbacks due at it, in scheduling order (pending events only)
+        self._buckets: dict[int, list[Callable[[], None]]] = {}
         self._now_ns = 0
         self._running_thread: int | None = None
         self._stop_requested = False
@@ -101,39 +110,57 @@ class Kernel:
 
     def next_event_ns(self) -> int | None:
         """The time of the earliest pending event, or None if the queue is empty."""
-        queue, callbacks = self._queue, self._callbacks
-        while queue and queue[0] not in callbacks:
-            heappop(queue)
+        queue, buckets = self._queue, self._buckets
+        while queue and not buckets[queue[0]]:
+            del buckets[heappop(queue)]  # every event at that key was cancelled
         return _time_of(queue[0]) if queue else None
 
     # -- scheduling ---------------------------------------------------------------------------
     def call_at(
         self, time_ns: int, callback: Callable[[], None], priority: int = PRIORITY_DEFAULT
     ) -> EventHandle:
-        return EventHandle(self, self.push(time_ns, callback, priority))
+        key = self._key_of(time_ns, priority)
+        handle = EventHandle(self, key, callback)
+        self._enqueue(key, handle)
+        return handle
 
     def push(self, time_ns: int, callback: Callable[[], None], priority: int) -> int:
         """`call_at` without the handle object, for hot paths: returns the event's key, which
-        `cancel` takes."""
+        `cancel` takes with the same callback."""
+        key = self._key_of(time_ns, priority)
+        self._enqueue(key, callback)
+        return key
+
+    def _key_of(self, time_ns: int, priority: int) -> int:
         if time_ns < self._now_ns:
             raise KernelError(f"cannot schedule at {time_ns} ns: the clock is at {self._now_ns} ns")
         if not 0 <= priority <= MAX_PRIORITY:
             raise KernelError(f"event priority must be in 0..{MAX_PRIORITY}, got {priority}")
-        return self._queue_event(time_ns, priority, callback)
+        if time_ns > MAX_TIME_NS:
+            raise KernelError(f"cannot schedule at {time_ns} ns: the clock ends at {MAX_TIME_NS}")
+        return time_ns << _PRIORITY_BITS | priority
 
-    def _queue_event(self, time_ns: int, priority: int, callback: Callable[[], None]) -> int:
-        self._seq = seq = self._seq + 1
-        if seq >> _SEQ_BITS:
-            raise KernelError(f"more than {(1 << _SEQ_BITS) - 1} events in one run")
-        key = (((time_ns << _PRIORITY_BITS) | priority) << _SEQ_BITS) | seq
-        self._callbacks[key] = callback
-        heappush(self._queue, key)
-        return key
+    def _enqueue(self, key: int, callback: Callable[[], None]) -> None:
+        bucket = self._buckets.get(key)
+        if bucket is None:
+            self._buckets[key] = [callback]
+            heappush(self._queue, key)
+        else:
+            bucket.append(callback)
 
-    def cancel(self, key: int) -> None:
-        """Drop the pending event `key` (a no-op if it already ran or was cancelled); its key
-        leaves the heap when it reaches the top."""
-        self._callbacks.pop(key, None)
+    def is_pending(self, key: int, callback: Callable[[], None]) -> bool:
+        bucket = self._buckets.get(key)
+        return bucket is not None and any(pending is callback for pending in bucket)
+
+    def cancel(self, key: int, callback: Callable[[], None]) -> None:
+        """Drop the pending event `callback` at `key` (a no-op if it already ran or was
+        cancelled); an emptied key leaves the heap when it reaches the top."""
+        bucket = self._buckets.get(key)
+        if bucket is not None:
+            for index, pending in enumerate(bucket):
+                if pending is callback:
+                    del bucket[index]
+                    return
 
     def call_later(
         self, delay_s: float, callback: Callable[[], None], priority: int = PRIORITY_DEFAULT
@@ -189,16 +216,24 @@ class Kernel:
             if predicate is not None and predicate():
                 return True
             self._stop_requested = False
-            queue, callbacks = self._queue, self._callbacks
-            past_end = (end_ns + 1) << _TIME_SHIFT  # the first key after end_ns
+            queue, buckets = self._queue, self._buckets
+            past_end = (end_ns + 1) << _PRIORITY_BITS  # the first key after end_ns
             self._running_thread = threading.get_ident()
             try:
-                while queue and queue[0] < past_end:
-                    key = heappop(queue)
-                    callback = callbacks.pop(key, None)
-                    if callback is None:  # cancelled
-                        continue
-                    self._now_ns = key >> _TIME_SHIFT
+                while queue:
+                    key = queue[0]
+                    if key >= past_end:
+                        break
+                    bucket = buckets[key]
+                    if len(bucket) > 1:
+                        callback = bucket.pop(0)
+                    else:  # the key's last event: it leaves the queue before it runs
+                        heappop(queue)
+                        del buckets[key]
+                        if not bucket:  # cancelled
+                            continue
+                        callback = bucket[0]
+                    self._now_ns = key >> _PRIORITY_BITS
                     callback()
                     if predicate is not None and predicate():
                         return True
@@ -283,15 +318,22 @@ class PeriodicTask:
         kernel = self.kernel
         now = kernel._now_ns
         when = when if when > now else now
-        self._key = kernel._queue_event(when, self.priority, self._fire_callback)
+        if when > MAX_TIME_NS:
+            raise KernelError(f"task {self.name!r}: the clock ends at {MAX_TIME_NS} ns")
+        self._key = key = when << _PRIORITY_BITS | self.priority
+        kernel._enqueue(key, self._fire_callback)
 
     def _fire(self) -> None:
         self._next_nominal_ns = when = self._next_nominal_ns + self._period_ns
         self._schedule(when)
         self.ticks += 1
+        self._tick()
+
+    def _tick(self) -> None:
+        """One activation (a subclass's override is a direct call once compiled)."""
         self.handler()
 
     def stop(self) -> None:
         if self._key is not None:
-            self.kernel.cancel(self._key)
+            self.kernel.cancel(self._key, self._fire_callback)
             self._key = None
