@@ -186,7 +186,7 @@ class CanbenchBus(BusABC):
         with self.kernel.lock:
             try:
                 self.controller.send(msg)
-            except ValueError as exc:
+            except (ValueError, TypeError) as exc:  # TypeError: a field of the wrong type
                 raise InvalidFrameError(f"{self.channel}: {exc}") from exc
 
     def _send_periodic_internal(

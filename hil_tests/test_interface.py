@@ -95,6 +95,18 @@ def test_invalid_frames_get_a_clear_error(world):
             a.send(can.Message(arbitration_id=0x800, is_extended_id=False))
         with pytest.raises(InvalidFrameError):
             a.send(can.Message(arbitration_id=0x1, is_fd=True, data=bytes(12)))
+        # a Message built with check=False can hold anything
+        for field, value in (
+            ("arbitration_id", "0x123"),
+            ("dlc", None),
+            ("data", 5.0),
+            ("data", None),
+        ):
+            msg = can.Message(arbitration_id=0x123, data=b"\x01", is_extended_id=False)
+            setattr(msg, field, value)
+            with pytest.raises(InvalidFrameError, match="can0"):
+                a.send(msg)
+        assert a.controller.pending == 0
 
 
 def test_mismatched_bitrate_is_an_initialisation_error(world):

@@ -3,7 +3,13 @@
 import can
 import pytest
 
-from canbench.plant.can.message import FILL_DIRECTLY, MESSAGE_FIELDS, data_frame, received_copy
+from canbench.plant.can.message import (
+    FILL_DIRECTLY,
+    MESSAGE_FIELDS,
+    FrameFields,
+    data_frame,
+    received_copy,
+)
 
 
 def fields(msg: can.Message) -> dict:
@@ -25,21 +31,25 @@ def test_data_frame_matches_the_constructor(data):
 
 
 @pytest.mark.parametrize(
-    "sent",
+    "kwargs",
     [
-        can.Message(arbitration_id=0x701, data=b"\x05", is_extended_id=False),
-        can.Message(arbitration_id=0x1ABCDE, data=bytes(8), is_extended_id=True),
-        can.Message(arbitration_id=0x123, is_remote_frame=True, dlc=4, is_extended_id=False),
-        can.Message(arbitration_id=0x10, data=bytes(12), is_fd=True, bitrate_switch=True),
+        {"arbitration_id": 0x701, "data": b"\x05", "is_extended_id": False},
+        {"arbitration_id": 0x1ABCDE, "data": bytes(8), "is_extended_id": True},
+        {"arbitration_id": 0x123, "is_remote_frame": True, "dlc": 4, "is_extended_id": False},
+        {"arbitration_id": 0x10, "data": bytes(12), "is_fd": True, "bitrate_switch": True},
     ],
 )
 @pytest.mark.parametrize("is_rx", [True, False])
-def test_received_copy_matches_the_constructor(sent, is_rx):
+def test_received_copy_matches_the_constructor(kwargs, is_rx):
+    sent = can.Message(**kwargs)
     payload = bytes(sent.data)
-    copy = received_copy(sent, payload, 1.25, "can0", is_rx)
+    frame = FrameFields(sent)
+    sent.data[:] = bytes(len(sent.data))  # the sender reuses its Message: the frame keeps its own
+    sent.arbitration_id += 1
+    copy = received_copy(frame, 1.25, "can0", is_rx)
     expected = can.Message(
         timestamp=1.25,
-        arbitration_id=sent.arbitration_id,
+        arbitration_id=sent.arbitration_id - 1,
         is_extended_id=sent.is_extended_id,
         is_remote_frame=sent.is_remote_frame,
         channel="can0",

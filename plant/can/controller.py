@@ -9,7 +9,6 @@ the acceptance filters (SocketCAN `can_id`/`can_mask` semantics) before any hand
 
 from __future__ import annotations
 
-from bisect import insort
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -24,6 +23,7 @@ from canbench.plant.can.bitstream import (
     frame_bits,
 )
 from canbench.plant.can.fault_confinement import ErrorCounters, ErrorState
+from canbench.plant.can.message import FrameFields
 from canbench.plant.can.tx_queue_full import TxQueueFull
 
 if TYPE_CHECKING:
@@ -33,18 +33,20 @@ CAN_EFF_MASK: Final = 0x1FFFFFFF
 MAILBOX_ORDERS = ("id", "fifo")
 
 
-@dataclass
 class TxRequest:
     """A frame waiting for, or taking part in, arbitration."""
 
-    msg: can.Message
-    key: int
-    bits: FrameBits
-    queued_ns: int
-    seq: int
-    attempts: int = 0
-    #: earliest start allowed by a delay fault; -1 until the fault rules have looked at it
-    not_before_ns: int = -1
+    def __init__(
+        self, frame: FrameFields, key: int, bits: FrameBits, queued_ns: int, seq: int
+    ) -> None:
+        self.frame = frame
+        self.key = key
+        self.bits = bits
+        self.queued_ns = queued_ns
+        self.seq = seq
+        self.attempts = 0
+        #: earliest start allowed by a delay fault; -1 until the fault rules have looked at it
+        self.not_before_ns = -1
 
 
 @dataclass(frozen=True)
@@ -72,31 +74,25 @@ def _compile_filters(filters: Sequence[AcceptanceFilter]) -> tuple[_FilterGroup,
     return tuple((mask, extended, frozenset(ids)) for (mask, extended), ids in groups.items())
 
 
-def _priority(request: TxRequest) -> tuple[int, int]:
-    return (request.key, request.seq)
-
-
-def frame_bits_of(msg: can.Message) -> FrameBits:
-    """The exact bit count of a python-can message, validating it on the way."""
+def frame_bits_of(frame: FrameFields) -> FrameBits:
+    """The exact bit count of a frame, validating it on the way."""
     if not (
-        msg.is_extended_id
-        or msg.is_remote_frame
-        or msg.is_fd
-        or msg.bitrate_switch
-        or msg.error_state_indicator
-    ):
-        data = bytes(msg.data)
-        if msg.dlc == len(data):
-            return classic_frame_bits(msg.arbitration_id, data)
+        frame.is_extended_id
+        or frame.is_remote_frame
+        or frame.is_fd
+        or frame.bitrate_switch
+        or frame.error_state_indicator
+    ) and frame.dlc == len(frame.data):
+        return classic_frame_bits(frame.arbitration_id, frame.data)
     return frame_bits(
-        msg.arbitration_id,
-        bytes(msg.data) if not msg.is_remote_frame else b"",
-        is_extended=msg.is_extended_id,
-        is_remote=msg.is_remote_frame,
-        dlc=msg.dlc,
-        is_fd=msg.is_fd,
-        bitrate_switch=msg.bitrate_switch,
-        error_state_indicator=msg.error_state_indicator,
+        frame.arbitration_id,
+        frame.data,
+        is_extended=frame.is_extended_id,
+        is_remote=frame.is_remote_frame,
+        dlc=frame.dlc,
+        is_fd=frame.is_fd,
+        bitrate_switch=frame.bitrate_switch,
+        error_state_indicator=frame.error_state_indicator,
     )
 
 
@@ -123,13 +119,14 @@ class CanController:
         self.mailbox_count = mailboxes
         self.tx_queue_len = tx_queue_len
         self.mailbox_order = mailbox_order
+        self._by_id = mailbox_order == "id"
         self.loopback = loopback
         self.auto_recovery = auto_recovery
         self.counters = ErrorCounters()
         self.connected = True
         self.wire: CanWire | None = None
         self._mailboxes: list[TxRequest] = []
-        self._queue: deque[tuple[can.Message, int, FrameBits]] = deque()  # msg, queued at, bits
+        self._queue: deque[tuple[FrameFields, int, FrameBits]] = deque()  # frame, queued at, bits
         self._filters: tuple[AcceptanceFilter, ...] = ()
         self._filter_groups: tuple[_FilterGroup, ...] = ()
         self._rx_handlers: list[Callable[[can.Message], None]] = []
@@ -159,26 +156,29 @@ class CanController:
     # -- transmit -----------------------------------------------------------------------------
     def send(self, msg: can.Message) -> None:
         """Queue a frame for transmission; raises ValueError for a malformed frame."""
-        bits = frame_bits_of(msg)  # validates the frame before it is accepted
+        frame = FrameFields(msg)
+        bits = frame_bits_of(frame)  # validates the frame before it is accepted
         now = self.wire.kernel.now_ns if self.wire is not None else 0
         if len(self._mailboxes) < self.mailbox_count:
-            self._load_mailbox(msg, now, bits)
+            self._load_mailbox(frame, now, bits)
         elif len(self._queue) < self.tx_queue_len:
-            self._queue.append((msg, now, bits))
+            self._queue.append((frame, now, bits))
         else:
             raise TxQueueFull(f"{self.name}: TX queue full ({self.tx_queue_len} frames)")
         if self.wire is not None:
             self.wire.notify_pending(self)
 
-    def _load_mailbox(self, msg: can.Message, queued_ns: int, bits: FrameBits) -> None:
-        """Mailboxes are kept in offer order, so the head is always the first one."""
+    def _load_mailbox(self, frame: FrameFields, queued_ns: int, bits: FrameBits) -> None:
+        """Mailboxes are kept in offer order, so the head is always the first one: by id, the
+        lowest key first and the older of equal keys first; else the oldest first."""
         self._seq += 1
-        key = arbitration_key(msg.arbitration_id, msg.is_extended_id, msg.is_remote_frame)
-        request = TxRequest(msg, key, bits, queued_ns, self._seq)
-        if self.mailbox_order == "fifo":
-            self._mailboxes.append(request)
-        else:
-            insort(self._mailboxes, request, key=_priority)
+        key = arbitration_key(frame.arbitration_id, frame.is_extended_id, frame.is_remote_frame)
+        mailboxes = self._mailboxes
+        index = len(mailboxes)
+        if self._by_id:
+            while index and mailboxes[index - 1].key > key:
+                index -= 1
+        mailboxes.insert(index, TxRequest(frame, key, bits, queued_ns, self._seq))
 
     def head(self) -> TxRequest | None:
         """The frame this controller offers in the next arbitration, if any."""

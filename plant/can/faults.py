@@ -50,7 +50,7 @@ class FrameSelector:
             raise ValueError(f"fault window ends ({self.end_s} s) before it starts")
 
     def matches(self, request: TxRequest, sender: str, now_ns: int) -> bool:
-        if self.can_ids is not None and request.msg.arbitration_id not in self.can_ids:
+        if self.can_ids is not None and request.frame.arbitration_id not in self.can_ids:
             return False
         if self.sender is not None and self.sender != sender:
             return False

@@ -1,4 +1,9 @@
-"""python-can Messages built fast: the wire's received copies and firmware's plain data frames.
+"""python-can Messages built fast, and the fields of a frame in flight.
+
+`FrameFields` is what the wire carries: a queued frame's fields read out of its python-can
+Message once, when it is sent. The controller, the arbitration and the fault rules then read
+native fields, and a sender that changes its Message afterwards changes nothing on the bus
+(SocketCAN copies a frame when it is written, too).
 
 `can.Message.__init__` takes thirteen keyword arguments and is the largest single cost of a
 frame (about 2 us per receiver, and again per frame sent). When python-can's Message has exactly
@@ -54,43 +59,58 @@ def data_frame(arbitration_id: int, data: bytes | bytearray) -> can.Message:
     return msg
 
 
-def received_copy(
-    msg: can.Message, payload: bytes, timestamp: float, channel: str, is_rx: bool
-) -> can.Message:
-    """What `can.Message(timestamp=..., ..., check=False)` builds for a receiver of `msg`."""
+class FrameFields:
+    """The fields of a frame sent on the wire, copied from its Message (no payload if remote)."""
+
+    def __init__(self, msg: can.Message) -> None:
+        arbitration_id, dlc = msg.arbitration_id, msg.dlc
+        if not (isinstance(arbitration_id, int) and isinstance(dlc, int)):
+            raise TypeError(f"identifier and DLC must be ints, got {arbitration_id!r}, {dlc!r}")
+        self.arbitration_id: int = arbitration_id
+        self.is_extended_id = bool(msg.is_extended_id)
+        self.is_remote_frame = remote = bool(msg.is_remote_frame)
+        self.is_fd = bool(msg.is_fd)
+        self.bitrate_switch = bool(msg.bitrate_switch)
+        self.error_state_indicator = bool(msg.error_state_indicator)
+        self.dlc: int = dlc
+        self.data = b"" if remote else bytes(msg.data)
+
+
+def received_copy(frame: FrameFields, timestamp: float, channel: str, is_rx: bool) -> can.Message:
+    """What `can.Message(timestamp=..., ..., check=False)` builds for a receiver of `frame`."""
     if not FILL_DIRECTLY:
-        return _constructed_copy(msg, payload, timestamp, channel, is_rx)
+        return _constructed_copy(frame, timestamp, channel, is_rx)
     copy = _new_message(can.Message)
     copy.timestamp = timestamp
-    copy.arbitration_id = msg.arbitration_id
-    copy.is_extended_id = msg.is_extended_id
-    copy.is_remote_frame = remote = msg.is_remote_frame
+    copy.arbitration_id = frame.arbitration_id
+    copy.is_extended_id = frame.is_extended_id
+    copy.is_remote_frame = frame.is_remote_frame
     copy.is_error_frame = False
     copy.channel = channel
-    copy.is_fd = msg.is_fd
+    copy.is_fd = frame.is_fd
     copy.is_rx = is_rx
-    copy.bitrate_switch = msg.bitrate_switch
-    copy.error_state_indicator = msg.error_state_indicator
-    copy.data = bytearray() if remote else bytearray(payload)
-    copy.dlc = msg.dlc
+    copy.bitrate_switch = frame.bitrate_switch
+    copy.error_state_indicator = frame.error_state_indicator
+    copy.data = bytearray(frame.data)
+    copy.dlc = frame.dlc
     return copy
 
 
 def _constructed_copy(
-    msg: can.Message, payload: bytes, timestamp: float, channel: str, is_rx: bool
+    frame: FrameFields, timestamp: float, channel: str, is_rx: bool
 ) -> can.Message:
     return can.Message(
         timestamp=timestamp,
-        arbitration_id=msg.arbitration_id,
-        is_extended_id=msg.is_extended_id,
-        is_remote_frame=msg.is_remote_frame,
+        arbitration_id=frame.arbitration_id,
+        is_extended_id=frame.is_extended_id,
+        is_remote_frame=frame.is_remote_frame,
         is_error_frame=False,
         channel=channel,
-        dlc=msg.dlc,
-        data=payload,
-        is_fd=msg.is_fd,
+        dlc=frame.dlc,
+        data=frame.data,
+        is_fd=frame.is_fd,
         is_rx=is_rx,
-        bitrate_switch=msg.bitrate_switch,
-        error_state_indicator=msg.error_state_indicator,
+        bitrate_switch=frame.bitrate_switch,
+        error_state_indicator=frame.error_state_indicator,
         check=False,
     )

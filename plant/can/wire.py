@@ -197,12 +197,11 @@ class CanWire:
         drop_for: frozenset[str] | None,
     ) -> None:
         now = self.kernel.now_ns
-        msg = request.msg
+        frame = request.frame
         timestamp = now / NS_PER_S
-        payload = bytes(msg.data)
         sender.on_tx_done(request)
-        arbitration_id = msg.arbitration_id
-        is_extended = msg.is_extended_id
+        arbitration_id = frame.arbitration_id
+        is_extended = frame.is_extended_id
         for controller in self.controllers:
             if controller is sender or not controller.connected:
                 continue
@@ -216,16 +215,16 @@ class CanWire:
             if drop_for is not None and (not drop_for or controller.name in drop_for):
                 continue
             if controller.accepts(arbitration_id, is_extended):
-                controller.receive_accepted(received_copy(msg, payload, timestamp, self.name, True))
+                controller.receive_accepted(received_copy(frame, timestamp, self.name, True))
             else:
                 controller.frames_filtered += 1
         if sender.loopback:
-            sender.deliver(received_copy(msg, payload, timestamp, self.name, False))
+            sender.deliver(received_copy(frame, timestamp, self.name, False))
         self.frames += 1
         if self._taps:
             event = WireEvent(
                 WireEventKind.FRAME,
-                received_copy(msg, payload, timestamp, self.name, True),
+                received_copy(frame, timestamp, self.name, True),
                 sender.name,
                 start_ns,
                 now,
