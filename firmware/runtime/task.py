@@ -14,7 +14,9 @@ from collections.abc import Callable
 from canbench.plant.kernel import NS_PER_S, Kernel, PeriodicTask
 
 
-class FirmwareTask:
+class FirmwareTask(PeriodicTask):
+    """The MCU timer's periodic task, with the cost accounting of the firmware it runs."""
+
     def __init__(
         self,
         kernel: Kernel,
@@ -32,10 +34,6 @@ class FirmwareTask:
             raise ValueError(f"task {name!r}: budget must be in (0, period], got {budget_s} s")
         if cost_s < 0:
             raise ValueError(f"task {name!r}: cost must not be negative")
-        self.kernel = kernel
-        self.step = step
-        self.name = name
-        self.period_s = period_s
         self.budget_s = budget_s
         self._cost_s = cost_s
         self._extra_cost_s = 0.0
@@ -44,9 +42,9 @@ class FirmwareTask:
         self.missed_activations = 0
         self.activations = 0
         self._busy_until_ns = 0
-        self._timer = PeriodicTask(
+        super().__init__(
             kernel,
-            self._activate,
+            step,
             period_s=period_s,
             offset_s=offset_s,
             drift_ppm=drift_ppm,
@@ -77,7 +75,7 @@ class FirmwareTask:
         self._cost_ns = round(cost_s * NS_PER_S)
         self._overruns_budget = cost_s > self.budget_s
 
-    def _activate(self) -> None:
+    def _tick(self) -> None:
         now = self.kernel.now_ns
         if now < self._busy_until_ns:
             self.missed_activations += 1
@@ -86,13 +84,10 @@ class FirmwareTask:
             self.budget_overruns += 1
         self._busy_until_ns = now + self._cost_ns
         self.activations += 1
-        self.step()
+        self.handler()
 
     def inject_overrun(self, extra_cost_s: float) -> None:
         """Fault injection: every activation from now on costs `extra_cost_s` more."""
         if extra_cost_s < 0:
             raise ValueError("extra cost must not be negative")
         self.extra_cost_s = extra_cost_s
-
-    def stop(self) -> None:
-        self._timer.stop()
