@@ -82,6 +82,7 @@ COMPILED = [
     "firmware/canopen/sdo_abort.py",
     "firmware/canopen/sdo_server.py",
     "firmware/drive/app.py",
+    "firmware/drive/cia402.py",
     "firmware/drive/config.py",
     "firmware/drive/current_loop.py",
     "firmware/drive/estimator.py",

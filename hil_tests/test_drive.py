@@ -14,10 +14,11 @@ import pytest
 
 from canbench.busdrivers.interface import CanbenchBus
 from canbench.firmware.canopen import cob_id
-from canbench.firmware.drive.cia402 import State
+from canbench.firmware.drive.cia402 import Cia402, State
 from canbench.firmware.drive.config import load_drive_config
 from canbench.firmware.drive.estimator import ConstantVelocityKalman
 from canbench.firmware.drive.node import DrivePins, build_drive
+from canbench.firmware.supervisor.canopen_master import cia402_state
 from canbench.plant.gripper.config import load_gripper_config
 from canbench.plant.kernel import PRIORITY_PLANT
 from canbench.plant.motors.dc_motor import DcMotor
@@ -494,3 +495,12 @@ def test_steady_gain_filter_matches_the_full_filterpy_filter_once_converged():
     assert full.speed_rad_s == pytest.approx(12.0, rel=0.02)
     assert steady.speed_rad_s == pytest.approx(full.speed_rad_s, rel=0.02)
     assert steady.position_rad == pytest.approx(full.position_rad, abs=2.0 / counts_per_rad)
+
+
+@pytest.mark.parametrize("state", list(State))
+@pytest.mark.parametrize("extra_bits", [0, 0x1E90])  # voltage, warning, target, limit, cst
+def test_the_supervisor_reads_each_statusword_the_drive_reports(state, extra_bits):
+    machine = Cia402(on_state=lambda previous, new: None, fault_resettable=lambda: True)
+    machine.state = state
+    decoded = cia402_state(machine.statusword_base | extra_bits)
+    assert decoded is not None and decoded.value == state.name.replace("_", " ").lower()

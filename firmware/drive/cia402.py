@@ -137,8 +137,8 @@ class Cia402:
             return
         powered = self.powered
         self._go(State.FAULT_REACTION_ACTIVE)  # 13
-        if not powered and self.state is State.FAULT_REACTION_ACTIVE:
-            self._go(State.FAULT)  # nothing to ramp down: 14 at once
+        if not powered:
+            self.fault_reaction_done()  # nothing to ramp down: 14 at once
 
     def fault_reaction_done(self) -> None:
         if self.state is State.FAULT_REACTION_ACTIVE:

@@ -87,11 +87,21 @@ _STATUS_PATTERNS = (
 )
 
 
-def cia402_state(statusword: int) -> Cia402State | None:
+def _decode_statusword(statusword: int) -> Cia402State | None:
     for mask, value, state in _STATUS_PATTERNS:
         if statusword & mask == value:
             return state
     return None
+
+
+#: every pattern's mask lies inside STATUS_MASK_LONG: the state of each of its bit combinations
+_STATE_OF_BITS: Final = tuple(_decode_statusword(bits) for bits in range(STATUS_MASK_LONG + 1))
+
+
+def cia402_state(statusword: int) -> Cia402State | None:
+    """The CiA 402 state a statusword reports (None: no valid pattern). The supervisor
+    decodes each drive's statusword several times a cycle."""
+    return _STATE_OF_BITS[statusword & STATUS_MASK_LONG]
 
 
 #: the controlword that moves a drive one step toward OPERATION ENABLED
