@@ -47,6 +47,12 @@ def test_a_drifting_oscillator_runs_its_tasks_fast():
     assert mcu.app.ticks == pytest.approx(10_005, abs=1)
 
 
+def test_an_mcu_without_a_can_controller_says_so():
+    mcu = Mcu(World(), "bare", Blinker, can_channels=(), start=False)
+    with pytest.raises(RuntimeError, match="bare: this MCU has no CAN controller"):
+        mcu.can  # noqa: B018 - the property is what is tested
+
+
 def test_budget_overruns_and_missed_activations_are_counted():
     world = World()
     mcu = Mcu(world, "node", lambda m: Blinker(m, cost_s=0.0006))  # budget is 0.5 ms

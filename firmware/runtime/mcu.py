@@ -82,6 +82,7 @@ class Mcu:
         self.hal = hal or Hal()
         for channel in can_channels:
             self.hal.can.setdefault(channel, CanPeripheral(world, channel, name))
+        self._first_can = next(iter(self.hal.can.values()), None)
         self.clock_drift_ppm = clock_drift_ppm
         self.boot_time_s = boot_time_s
         self.app: FirmwareApp | None = None
@@ -100,7 +101,9 @@ class Mcu:
     @property
     def can(self) -> CanPeripheral:
         """The first (usually only) CAN controller."""
-        return next(iter(self.hal.can.values()))
+        if self._first_can is None:
+            raise RuntimeError(f"{self.name}: this MCU has no CAN controller")
+        return self._first_can
 
     @property
     def now_s(self) -> float:
