@@ -65,6 +65,7 @@ COMPILED = [
     "plant/ckbot/wheel_module.py",
     "plant/ckbot/whole_arm.py",
     "firmware/runtime/mcu.py",
+    "firmware/runtime/rounding.py",
     "firmware/runtime/task.py",
     "firmware/runtime/watchdog.py",
     "firmware/runtime/hal/adc.py",

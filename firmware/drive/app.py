@@ -52,6 +52,7 @@ from canbench.firmware.drive.safety import (
     PotCheck,
 )
 from canbench.firmware.runtime.mcu import Mcu
+from canbench.firmware.runtime.rounding import round_half_even
 
 ADC_CURRENT: Final = "current"
 ADC_POT: Final = "pot"
@@ -94,7 +95,7 @@ def eds_path() -> str:
 
 
 def _clamp(value: float, limit: int) -> int:
-    rounded = round(value)
+    rounded = round_half_even(value)
     return limit if rounded > limit else -limit if rounded < -limit else rounded
 
 

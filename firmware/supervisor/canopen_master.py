@@ -46,6 +46,7 @@ from canbench.firmware.canopen.cob_id import (
 )
 from canbench.firmware.canopen.nmt_slave import NMT_ALL_NODES, NmtCommand, NmtState
 from canbench.firmware.runtime.hal.can import data_frame
+from canbench.firmware.runtime.rounding import round_half_even
 from canbench.firmware.supervisor.config import BusParams
 
 # -- CiA 402 objects and words ------------------------------------------------------------------
@@ -446,7 +447,7 @@ class CanopenMaster:
         """Per mille of the drive's rated torque 0x6076 (mN m), clamped to +-1000."""
         if not drive.rated_torque_mnm:
             return 0
-        value = round(torque_nm * 1e3 * PERMILLE / drive.rated_torque_mnm)
+        value = round_half_even(torque_nm * 1e3 * PERMILLE / drive.rated_torque_mnm)
         return max(-PERMILLE, min(PERMILLE, value))
 
     @staticmethod

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from canbench.firmware.runtime.rounding import round_half_even
+
 
 class AdcChannel:
     """`source` is the pin: a callable returning the voltage the plant puts on it."""
@@ -27,7 +29,7 @@ class AdcChannel:
             volts = 0.0
         elif volts > vref:
             volts = vref
-        return round(volts / vref * self.full_scale)
+        return round_half_even(volts / vref * self.full_scale)
 
     def counts_to_volts(self, counts: int) -> float:
         return counts * self.vref_v / self.full_scale

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from canbench.firmware.runtime.rounding import round_half_even
+
 
 class PwmOutput:
     def __init__(self, sink: Callable[[float], None], *, supply_v: float, resolution: int = 1000):
@@ -26,7 +28,7 @@ class PwmOutput:
         elif duty > 1.0:
             duty = 1.0
         resolution = self.resolution
-        self.duty = duty = round(duty * resolution) / resolution
+        self.duty = duty = round_half_even(duty * resolution) / resolution
         self.sink(duty * self.supply_v)
 
     def set_volts(self, volts: float) -> None:
@@ -37,7 +39,7 @@ class PwmOutput:
         elif duty > 1.0:
             duty = 1.0
         resolution = self.resolution
-        self.duty = duty = round(duty * resolution) / resolution
+        self.duty = duty = round_half_even(duty * resolution) / resolution
         self.sink(duty * self.supply_v)
 
     def reset(self) -> None:
