@@ -1,8 +1,8 @@
 """The discrete-event kernel: one virtual clock for firmware ticks, bus events and plant steps.
 
 Time is an integer count of nanoseconds, so no float drift accumulates over long runs. Events are
-ordered by (time, priority, sequence number): the sequence number is the order in which events
-were scheduled, which makes every run with the same seed replay the same order of events.
+ordered by time, then priority, then the order in which they were scheduled, which makes every
+run with the same seed replay the same order of events.
 
 The queue is a heap of distinct event keys, time and priority packed into one int, and a dict
 from each key to its callbacks in the order they were scheduled. The keys stay below 2**62, the
