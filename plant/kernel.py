@@ -17,9 +17,9 @@ other threads (python-can notifiers, the real-time pacer, bridges).
 from __future__ import annotations
 
 import hashlib
+import heapq
 import threading
 from collections.abc import Callable
-from heapq import heappop, heappush
 from typing import Final
 
 import numpy as np
@@ -48,6 +48,9 @@ _PRIORITY_BITS: Final = 8
 MAX_PRIORITY: Final = (1 << _PRIORITY_BITS) - 1
 #: the latest instant a key can hold as a machine-word int (2**54 ns: 208 days)
 MAX_TIME_NS: Final = (1 << (62 - _PRIORITY_BITS)) - 1
+#: heapq's functions held as C constants rather than looked up in the module at every event
+_heappush: Final = heapq.heappush
+_heappop: Final = heapq.heappop
 
 
 def _time_of(key: int) -> int:
@@ -112,7 +115,7 @@ class Kernel:
         """The time of the earliest pending event, or None if the queue is empty."""
         queue, buckets = self._queue, self._buckets
         while queue and not buckets[queue[0]]:
-            del buckets[heappop(queue)]  # every event at that key was cancelled
+            del buckets[_heappop(queue)]  # every event at that key was cancelled
         return _time_of(queue[0]) if queue else None
 
     # -- scheduling ---------------------------------------------------------------------------
@@ -144,7 +147,7 @@ class Kernel:
         bucket = self._buckets.get(key)
         if bucket is None:
             self._buckets[key] = [callback]
-            heappush(self._queue, key)
+            _heappush(self._queue, key)
         else:
             bucket.append(callback)
 
@@ -228,13 +231,16 @@ class Kernel:
                     if len(bucket) > 1:
                         callback = bucket.pop(0)
                     else:  # the key's last event: it leaves the queue before it runs
-                        heappop(queue)
+                        _heappop(queue)
                         del buckets[key]
                         if not bucket:  # cancelled
                             continue
                         callback = bucket[0]
                     self._now_ns = key >> _PRIORITY_BITS
-                    callback()
+                    if isinstance(callback, PeriodicTask):
+                        callback._fire()  # compiled, a direct call: most events are tasks
+                    else:
+                        callback()
                     if predicate is not None and predicate():
                         return True
                     if self._stop_requested:
@@ -303,7 +309,6 @@ class PeriodicTask:
         self._rng = kernel.rng(f"jitter:{name}") if jitter_s > 0 else None
         self._next_nominal_ns = kernel.now_ns + seconds_to_ns(offset_s)
         self._key: int | None = None
-        self._fire_callback = self._fire  # one bound method, not a new one per activation
         self._schedule(self._next_nominal_ns)
 
     @property
@@ -321,7 +326,10 @@ class PeriodicTask:
         if when > MAX_TIME_NS:
             raise KernelError(f"task {self.name!r}: the clock ends at {MAX_TIME_NS} ns")
         self._key = key = when << _PRIORITY_BITS | self.priority
-        kernel._enqueue(key, self._fire_callback)
+        kernel._enqueue(key, self)  # the task is its own queued callback
+
+    def __call__(self) -> None:
+        self._fire()
 
     def _fire(self) -> None:
         self._next_nominal_ns = when = self._next_nominal_ns + self._period_ns
@@ -335,5 +343,5 @@ class PeriodicTask:
 
     def stop(self) -> None:
         if self._key is not None:
-            self.kernel.cancel(self._key, self._fire_callback)
+            self.kernel.cancel(self._key, self)
             self._key = None
