@@ -316,16 +316,12 @@ class PeriodicTask:
         return self._key is not None
 
     def _schedule(self, when: int) -> None:
-        """Queue the activation due at nominal time `when` (a jittered or late time is never
-        in the past, the priority was checked at construction)."""
+        """Queue the activation due at nominal time `when`, plus its jitter (now, if past)."""
         if self._rng is not None:
             when += int(self._rng.integers(0, self._jitter_ns))
         kernel = self.kernel
         now = kernel._now_ns
-        when = when if when > now else now
-        if when > MAX_TIME_NS:
-            raise KernelError(f"task {self.name!r}: the clock ends at {MAX_TIME_NS} ns")
-        self._key = key = when << _PRIORITY_BITS | self.priority
+        self._key = key = kernel._key_of(when if when > now else now, self.priority)
         kernel._enqueue(key, self)  # the task is its own queued callback
 
     def __call__(self) -> None:
