@@ -119,7 +119,6 @@ class CanController:
         self.mailbox_count = mailboxes
         self.tx_queue_len = tx_queue_len
         self.mailbox_order = mailbox_order
-        self._by_id = mailbox_order == "id"
         self.loopback = loopback
         self.auto_recovery = auto_recovery
         self.counters = ErrorCounters()
@@ -175,7 +174,7 @@ class CanController:
         key = arbitration_key(frame.arbitration_id, frame.is_extended_id, frame.is_remote_frame)
         mailboxes = self._mailboxes
         index = len(mailboxes)
-        if self._by_id:
+        if self.mailbox_order == "id":
             while index and mailboxes[index - 1].key > key:
                 index -= 1
         mailboxes.insert(index, TxRequest(frame, key, bits, queued_ns, self._seq))
