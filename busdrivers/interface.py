@@ -8,13 +8,12 @@ runs on the virtual clock.
 Time: in lockstep use (the default) a `recv(timeout)` that finds no frame runs the simulation
 forward until a frame arrives or `timeout` seconds of virtual time have passed; when a real-time
 pacer drives the world from another thread, `recv` waits on the wall clock instead. Inside a
-kernel event (firmware polling its FIFO) `recv` never advances time.
+kernel event (a bench's periodic task polling its bus) `recv` never advances time.
 """
 
 from __future__ import annotations
 
 import itertools
-import sys
 import threading
 import weakref
 from collections import deque
@@ -26,7 +25,7 @@ from can import BusABC, BusState, CanProtocol
 
 from canbench.busdrivers.cyclic import VirtualCyclicSendTask
 from canbench.busdrivers.registry import active_world
-from canbench.plant.can.controller import AcceptanceFilter, CanController
+from canbench.plant.can.controller import CanController, acceptance_filters
 from canbench.plant.can.fault_confinement import ErrorState
 from canbench.plant.kernel import NS_PER_S
 from canbench.plant.world import World
@@ -42,7 +41,7 @@ def open_buses() -> list[CanbenchBus]:
     return list(_open_buses)
 
 
-_BUS_STATES = {
+BUS_STATES = {
     ErrorState.ERROR_ACTIVE: BusState.ACTIVE,
     ErrorState.ERROR_PASSIVE: BusState.PASSIVE,
     ErrorState.BUS_OFF: BusState.ERROR,
@@ -70,7 +69,6 @@ class CanbenchBus(BusABC):
         node_name: str | None = None,
         mailboxes: int = 3,
         tx_queue_len: int = 1024,
-        opened_by: str | None = None,
         **kwargs: Any,
     ) -> None:
         if rx_queue_size < 0:
@@ -99,10 +97,6 @@ class CanbenchBus(BusABC):
         with self.kernel.lock:
             self.wire.attach(self.controller)
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
-        #: module that opened the bus (python-can's for `can.Bus(...)`, the HAL for firmware,
-        #: which says so: compiled code has no frame to look at): a leak check tells a test's
-        #: own buses from simulated hardware by it
-        self.opened_by: str = opened_by or sys._getframe(1).f_globals.get("__name__", "")
         _open_buses.add(self)
 
     # -- receive ------------------------------------------------------------------------------
@@ -111,8 +105,8 @@ class CanbenchBus(BusABC):
 
         `BusABC.recv` re-measures the timeout on the wall clock between attempts, which would
         run virtual time far past the timeout; filtering happens in the controller, so one call
-        of `_recv_internal` is the whole answer here. Firmware polls with timeout 0, mostly
-        on an empty FIFO: that case (and a waiting frame) returns at once.
+        of `_recv_internal` is the whole answer here. A poll with timeout 0 (a periodic task's,
+        mostly on an empty queue) and a waiting frame return at once.
         """
         if not self._is_shutdown:
             if self._rx:
@@ -169,12 +163,7 @@ class CanbenchBus(BusABC):
         return self._rx.popleft() if self._rx else None
 
     def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:
-        self.controller.set_filters(
-            [
-                AcceptanceFilter(f["can_id"], f["can_mask"], f.get("extended"))
-                for f in (filters or ())
-            ]
-        )
+        self.controller.set_filters(acceptance_filters(filters))
 
     # -- transmit -----------------------------------------------------------------------------
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
@@ -209,7 +198,7 @@ class CanbenchBus(BusABC):
     # -- state --------------------------------------------------------------------------------
     @property
     def state(self) -> BusState:
-        return _BUS_STATES[self.controller.state]
+        return BUS_STATES[self.controller.state]
 
     @state.setter
     def state(self, new_state: BusState) -> None:

@@ -274,7 +274,7 @@ def check_health(target: FuzzTarget) -> int:
 
 
 def power_off(target: FuzzTarget) -> None:
-    """Release the node's CAN peripheral (its python-can bus) before the world is dropped."""
+    """Take the node and the fuzzer off the wire before the world is dropped."""
     target.mcu.hold_in_reset()
     target.wire.detach(next(c for c in target.wire.controllers if c.name == FUZZER))
 

@@ -113,6 +113,81 @@ def test_reset_returns_outputs_to_zero_volts():
     assert volts[-1] == 0.0
 
 
+class Listener:
+    """An application that sends nothing and reads its RX FIFO only when asked."""
+
+    def __init__(self, mcu):
+        self.mcu = mcu
+
+    def shutdown(self):
+        pass
+
+
+def _frames(world, ids):
+    with CanbenchBus("can0", world=world) as sender:
+        for arbitration_id in ids:
+            sender.send(can.Message(arbitration_id=arbitration_id, is_extended_id=False))
+        world.kernel.run_for(0.01)
+
+
+def test_the_can_rx_fifo_keeps_its_size_and_counts_what_it_lost():
+    world = World()
+    mcu = Mcu(world, "node", Listener)
+    mcu.hal.can["can0"].rx_fifo_frames = 4
+    world.kernel.run_for(0.001)
+    _frames(world, range(0x100, 0x106))
+    assert [m.arbitration_id for m in mcu.can.drain()] == [0x100, 0x101, 0x102, 0x103]
+    assert mcu.can.rx_overruns == 2
+    assert mcu.can.receive() is None and mcu.can.drain() == []
+
+
+def test_can_acceptance_filters_hold_across_a_reset_only_if_firmware_sets_them_again():
+    world = World()
+    mcu = Mcu(world, "node", Listener)
+    world.kernel.run_for(0.001)
+    mcu.can.set_filters([{"can_id": 0x200, "can_mask": 0x7F0}])
+    _frames(world, (0x100, 0x205, 0x210))
+    assert [m.arbitration_id for m in mcu.can.drain()] == [0x205]
+    assert mcu.can.controller.frames_filtered == 2
+    mcu.reset("test")
+    world.kernel.run_for(0.01)
+    assert mcu.can.configured_filters() is None  # the controller's registers are reset
+    _frames(world, (0x100,))
+    assert [m.arbitration_id for m in mcu.can.drain()] == [0x100]
+
+
+@pytest.mark.parametrize(
+    "frame",
+    [
+        can.Message(arbitration_id=0x800, is_extended_id=False),  # 12-bit identifier
+        can.Message(arbitration_id=0x10, data=bytes(9), is_extended_id=False, check=False),
+        can.Message(arbitration_id="0x10", is_extended_id=False, check=False),
+        can.Message(arbitration_id=0x10, is_error_frame=True, is_extended_id=False),
+        can.Message(arbitration_id=0x10, is_fd=True, data=bytes(12), is_extended_id=False),
+    ],
+    ids=["id", "length", "id type", "error frame", "fd"],
+)
+def test_a_frame_the_can_controller_cannot_send_is_refused_and_counted(frame):
+    world = World()
+    mcu = Mcu(world, "node", Listener)
+    world.kernel.run_for(0.001)
+    assert mcu.can.send(frame) is False
+    assert mcu.can.tx_dropped == 1 and mcu.can.controller.pending == 0
+
+
+def test_a_full_can_tx_queue_refuses_frames_and_an_unpowered_controller_sends_none():
+    world = World()
+    mcu = Mcu(world, "node", Listener)
+    world.kernel.run_for(0.001)
+    frame = can.Message(arbitration_id=0x10, is_extended_id=False)
+    room = 3 + mcu.can.tx_queue_len  # mailboxes, then the software queue
+    assert all(mcu.can.send(frame) for _ in range(room))
+    assert mcu.can.send(frame) is False and mcu.can.tx_dropped == 1
+    mcu.hold_in_reset()
+    assert mcu.can.controller is None and mcu.can.state is None
+    assert mcu.can.send(frame) is False and mcu.can.tx_dropped == 1
+
+
 def test_adc_quantises_and_clips():
     value = [1.65]
     adc = AdcChannel(lambda: value[0], vref_v=3.3, bits=12)

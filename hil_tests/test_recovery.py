@@ -152,7 +152,7 @@ def test_a_bus_off_node_recovers_and_its_heartbeats_continue(node):
     node.inject(f"bus-off:{node.mcu.name}@{FAULT_AT_S}")
     node.world.kernel.run_until_ns(int(FAULT_AT_S * 1e9))
     node.heartbeats()
-    controller = node.mcu.can.bus.controller
+    controller = node.mcu.can.controller
     assert controller.counters.bus_off
     node.world.kernel.run_for(recovery_s * 1.05)
     assert not controller.counters.bus_off  # 128 x 11 recessive bits later, error-active

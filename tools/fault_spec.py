@@ -535,7 +535,7 @@ def _controller_of(node: Any, channel: str | None, spec: FaultSpec) -> CanContro
         if channel is not None and channel not in hal.can:
             raise _bad(spec.text, f"node {spec.target!r} has no CAN channel {channel!r}")
         peripheral = hal.can[channel] if channel is not None else next(iter(hal.can.values()))
-        return peripheral.bus.controller if peripheral.bus is not None else None
+        return peripheral.controller
     controller = getattr(node, "controller", None)
     if isinstance(controller, CanController):
         return controller

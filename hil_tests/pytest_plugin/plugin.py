@@ -39,9 +39,6 @@ from canbench.tools.scenarios import SCENARIOS, scenario_names
 MARKER = "canbench_bench"
 LEAK_MODES = ("warn", "fail", "ignore")
 LOG_SECTION = "canbench wire logs"
-#: buses opened from these packages are simulated hardware (an MCU's CAN peripheral), which
-#: lives as long as its world: not a test's leak
-HARDWARE_MODULES = ("canbench.firmware.",)
 _REPORTS = pytest.StashKey[dict[str, pytest.TestReport]]()
 _LOGS = pytest.StashKey[list[Path]]()
 
@@ -268,11 +265,7 @@ def _canbench_bus_leak_check(request: pytest.FixtureRequest) -> Iterator[None]:
     yield
     if mode == "ignore":
         return
-    leaked = [
-        bus
-        for bus in open_buses()
-        if id(bus) not in before and not bus.opened_by.startswith(HARDWARE_MODULES)
-    ]
+    leaked = [bus for bus in open_buses() if id(bus) not in before]
     if not leaked:
         return
     names = ", ".join(sorted(f"{bus.controller.name} on {bus.channel}" for bus in leaked))

@@ -61,6 +61,12 @@ class AcceptanceFilter:
         return (arbitration_id ^ self.can_id) & self.can_mask == 0
 
 
+def acceptance_filters(filters: can.typechecking.CanFilters | None) -> list[AcceptanceFilter]:
+    """python-can's filter dicts (`can_id`, `can_mask`, optional `extended`) as the
+    controller's filters; none (None or empty) accepts every frame."""
+    return [AcceptanceFilter(f["can_id"], f["can_mask"], f.get("extended")) for f in filters or ()]
+
+
 #: compiled filters: one (mask, extended, frozenset of id & mask) per distinct (mask, extended);
 #: `(id ^ can_id) & mask == 0` is `id & mask == can_id & mask`, so one set lookup tests every
 #: filter of a group (a CANopen device's filters all share the 11-bit mask)

@@ -1,24 +1,35 @@
-"""The CAN controller peripheral: a `canbench` python-can bus seen the way firmware sees it.
+"""The CAN controller peripheral: the node's `CanController` on the wire, as firmware sees it.
 
-Firmware does not get exceptions from hardware: `send` returns False when the TX mailboxes and
-queue are full, and `receive` returns None when the RX FIFO is empty. The FIFO is small, as in
-an MCU's message RAM, and counts overruns instead of growing. `data_frame(id, data)` builds the
-classic 11-bit data frames firmware sends (a python-can Message, without its constructor's cost).
+The peripheral is the same controller model a `canbench` python-can bus sits on (TX mailboxes,
+the software TX queue, acceptance filters, fault confinement), with the small RX FIFO of an
+MCU's message RAM in front of it instead of python-can's receive queue: firmware reads its
+hardware's registers, not a python-can bus, so its frames skip that layer's Python (about a
+tenth of a gripper bench's run time).
+
+Firmware does not get exceptions from hardware: `send` returns False when the frame is
+malformed or the TX mailboxes and queue are full, and `receive` returns None when the RX FIFO is
+empty. The FIFO counts overruns instead of growing. Firmware calls the peripheral from its
+tasks, inside kernel events. `data_frame(id, data)` builds the classic 11-bit data frames
+firmware sends (a python-can Message, without its constructor's cost).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections import deque
+from collections.abc import Sequence
 from typing import Final
 
 import can
 
-from canbench.busdrivers.interface import CanbenchBus
+from canbench.busdrivers.interface import BUS_STATES
+from canbench.plant.can.controller import CanController, acceptance_filters
 from canbench.plant.can.message import data_frame
+from canbench.plant.can.wire import CanWire
 from canbench.plant.world import World
 
 __all__ = ["CanPeripheral", "data_frame"]
 DEFAULT_RX_FIFO_FRAMES: Final = 64
+TX_MAILBOXES: Final = 3
 
 
 class CanPeripheral:
@@ -31,69 +42,89 @@ class CanPeripheral:
         rx_fifo_frames: int = DEFAULT_RX_FIFO_FRAMES,
         tx_queue_len: int = 32,
     ) -> None:
+        if rx_fifo_frames < 1:
+            raise ValueError(f"node {node_name!r}: the RX FIFO needs at least one frame")
         self.world = world
         self.channel = channel
         self.node_name = node_name
         self.rx_fifo_frames = rx_fifo_frames
         self.tx_queue_len = tx_queue_len
-        self.bus: CanbenchBus | None = None
+        #: the controller while powered (a reset or power loss takes it off the wire)
+        self.controller: CanController | None = None
+        self._wire: CanWire | None = None
+        self._fifo: deque[can.Message] = deque()
         self.tx_dropped = 0
         self.rx_overruns = 0
         self._filters: can.typechecking.CanFilters | None = None
 
     @property
     def powered(self) -> bool:
-        return self.bus is not None
+        return self.controller is not None
 
     def power_on(self) -> None:
-        if self.bus is None:
-            self.bus = CanbenchBus(
-                self.channel,
-                world=self.world,
-                node_name=self.node_name,
-                rx_queue_size=self.rx_fifo_frames,
-                tx_queue_len=self.tx_queue_len,
-                opened_by=__name__,
-            )
+        if self.controller is not None:
+            return
+        controller = CanController(
+            self.node_name, mailboxes=TX_MAILBOXES, tx_queue_len=self.tx_queue_len
+        )
+        controller.set_filters(acceptance_filters(self._filters))
+        controller.add_rx_handler(self._on_frame)
+        wire = self.world.wire(self.channel)
+        with self.world.kernel.lock:
+            wire.attach(controller)
+        self.controller, self._wire = controller, wire
 
     def power_off(self) -> None:
         """Reset or power loss: pending frames, filters and error counters are gone."""
-        if self.bus is not None:
-            self.rx_overruns += self.bus.rx_overruns
-            self.bus.shutdown()
-            self.bus = None
+        if self.controller is not None and self._wire is not None:
+            with self.world.kernel.lock:
+                self._wire.detach(self.controller)
+        self.controller = self._wire = None
+        self._fifo.clear()
         self._filters = None
 
     def set_filters(self, filters: can.typechecking.CanFilters | None) -> None:
         self._filters = filters
-        if self.bus is not None:
-            self.bus.set_filters(filters)
+        if self.controller is not None:
+            self.controller.set_filters(acceptance_filters(filters))
 
     def send(self, msg: can.Message) -> bool:
-        if self.bus is None:
+        """Queue a classic CAN frame; False if off, malformed or no room (counted)."""
+        controller = self.controller
+        if controller is None:
             return False
         try:
-            self.bus.send(msg)
-        except can.CanOperationError:
+            if msg.is_error_frame or msg.is_fd:
+                raise ValueError("a CAN 2.0 controller sends data and remote frames only")
+            controller.send(msg)
+        except (ValueError, TypeError, can.CanOperationError):  # malformed, or TX queue full
             self.tx_dropped += 1
             return False
         return True
 
-    def receive(self) -> can.Message | None:
-        return self.bus.recv(0) if self.bus is not None else None
+    def _on_frame(self, msg: can.Message) -> None:
+        if len(self._fifo) >= self.rx_fifo_frames:
+            self.rx_overruns += 1  # the message RAM is full: the frame is lost, and counted
+            return
+        self._fifo.append(msg)
 
-    def drain(self) -> Iterator[can.Message]:
-        """Every frame waiting in the RX FIFO, oldest first."""
-        while (msg := self.receive()) is not None:
-            yield msg
+    def receive(self) -> can.Message | None:
+        """The oldest frame in the RX FIFO, None if it is empty."""
+        return self._fifo.popleft() if self._fifo else None
+
+    def drain(self) -> list[can.Message]:
+        """Every frame waiting in the RX FIFO, oldest first (it is empty afterwards)."""
+        frames = list(self._fifo)
+        self._fifo.clear()
+        return frames
 
     @property
     def state(self) -> can.BusState | None:
-        return self.bus.state if self.bus is not None else None
+        return BUS_STATES[self.controller.state] if self.controller is not None else None
 
     @property
     def bus_off(self) -> bool:
-        return self.bus is not None and self.bus.state is can.BusState.ERROR
+        return self.controller is not None and self.controller.counters.bus_off
 
     def configured_filters(self) -> Sequence[can.typechecking.CanFilter] | None:
         return self._filters
