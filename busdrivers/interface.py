@@ -27,6 +27,7 @@ from canbench.busdrivers.cyclic import VirtualCyclicSendTask
 from canbench.busdrivers.registry import active_world
 from canbench.plant.can.controller import CanController, acceptance_filters
 from canbench.plant.can.fault_confinement import ErrorState
+from canbench.plant.can.message import Frame, as_message
 from canbench.plant.kernel import NS_PER_S
 from canbench.plant.world import World
 
@@ -116,11 +117,11 @@ class CanbenchBus(BusABC):
         msg, _ = self._recv_internal(timeout)
         return msg
 
-    def _on_frame(self, msg: can.Message) -> None:
+    def _on_frame(self, frame: Frame) -> None:
         if self._rx_limit and len(self._rx) >= self._rx_limit:
             self.rx_overruns += 1  # SocketCAN drops on a full receive buffer and counts it
             return
-        self._rx.append(msg)
+        self._rx.append(as_message(frame))  # each bus its own Message: its user may change it
         if self._waiters:
             with self._arrived:
                 self._arrived.notify_all()

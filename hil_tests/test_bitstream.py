@@ -22,7 +22,7 @@ from canbench.plant.can.bitstream import (
 )
 from canbench.plant.can.controller import frame_bits_of
 from canbench.plant.can.crc import CRC17_POLY, CRC21_POLY, crc_of_int, fd_crc17, fd_crc21
-from canbench.plant.can.message import FrameFields
+from canbench.plant.can.message import frame_of
 
 CLASSIC_TAIL = 13  # CRC delimiter, ACK slot, ACK delimiter, 7 EOF, 3 intermission
 FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
@@ -506,10 +506,10 @@ def test_controller_counts_a_message_as_the_bitstream_does(ident, data, extended
         is_remote=remote,
         dlc=len(data),
     )
-    assert frame_bits_of(FrameFields(msg)) == expected
+    assert frame_bits_of(frame_of(msg)) == expected
 
 
 def test_controller_still_refuses_a_bad_standard_identifier():
     msg = can.Message(arbitration_id=0x800, data=b"\x01", is_extended_id=False, check=False)
     with pytest.raises(FrameError):
-        frame_bits_of(FrameFields(msg))
+        frame_bits_of(frame_of(msg))

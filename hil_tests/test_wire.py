@@ -7,6 +7,7 @@ from canbench.plant.can.bitstream import frame_bits
 from canbench.plant.can.controller import AcceptanceFilter, CanController
 from canbench.plant.can.fault_confinement import ErrorState
 from canbench.plant.can.faults import FaultKind, FrameFault, FrameSelector
+from canbench.plant.can.message import as_message
 from canbench.plant.can.stats import BusStatistics
 from canbench.plant.can.wire import CanWire
 from canbench.plant.kernel import Kernel
@@ -93,7 +94,8 @@ def test_a_received_frame_is_the_message_python_can_would_build(frame):
     got = collect(nodes["b"])
     nodes["a"].send(frame)
     kernel.run_for(0.001)
-    (received,) = got
+    (received,) = got  # the controller's Frame; a python-can bus gets it as a Message
+    message = as_message(received)
     expected = can.Message(
         timestamp=received.timestamp,
         arbitration_id=frame.arbitration_id,
@@ -108,8 +110,10 @@ def test_a_received_frame_is_the_message_python_can_would_build(frame):
         error_state_indicator=frame.error_state_indicator,
     )
     fields = [name for name in can.Message.__slots__ if name != "__weakref__"]
-    assert {f: getattr(received, f) for f in fields} == {f: getattr(expected, f) for f in fields}
-    assert type(received.data) is bytearray and received.data is not frame.data
+    want = {f: getattr(expected, f) for f in fields}
+    assert {f: getattr(received, f) for f in fields} == want
+    assert {f: getattr(message, f) for f in fields} == want
+    assert type(message.data) is bytearray and message.data is not frame.data
 
 
 def test_acceptance_filters_use_socketcan_id_and_mask():

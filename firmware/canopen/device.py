@@ -18,8 +18,6 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Final
 
-import can
-
 from canbench.firmware.canopen import cob_id
 from canbench.firmware.canopen.emcy import EmcyProducer
 from canbench.firmware.canopen.heartbeat import HeartbeatConsumer, HeartbeatProducer
@@ -28,7 +26,7 @@ from canbench.firmware.canopen.object_dictionary import ObjectDictionary
 from canbench.firmware.canopen.pdo import COB_ID_MASK_11BIT, Rpdo, Tpdo, build_pdos
 from canbench.firmware.canopen.sdo_abort import CANNOT_TRANSFER_DEVICE_STATE, SdoAbort
 from canbench.firmware.canopen.sdo_server import SdoServer
-from canbench.firmware.runtime.hal.can import data_frame
+from canbench.firmware.runtime.hal.can import Frame, data_frame
 from canbench.firmware.runtime.mcu import Mcu
 
 DEVICE_TYPE: Final = 0x1000
@@ -132,7 +130,7 @@ class CanopenDevice:
     def _rebuild_routes(self, sync_cob: int | None = None) -> None:
         if sync_cob is None:
             sync_cob = int(self.od.get(COB_ID_SYNC)) & COB_ID_MASK_11BIT
-        routes: dict[int, Callable[[can.Message], None]] = {
+        routes: dict[int, Callable[[Frame], None]] = {
             cob_id.NMT: self._rx_nmt,
             sync_cob: self._rx_sync,
             self._sdo_rx: self._rx_sdo,
@@ -159,7 +157,7 @@ class CanopenDevice:
         self.heartbeat.poll(now_s, self.nmt.state)
         self.consumer.poll(now_s)
 
-    def _dispatch(self, msg: can.Message) -> None:
+    def _dispatch(self, msg: Frame) -> None:
         if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd:
             self.rejected_frames += 1
             return
@@ -173,11 +171,11 @@ class CanopenDevice:
             self.internal_errors += 1
             self.rejected_frames += 1
 
-    def _rx_nmt(self, msg: can.Message) -> None:
+    def _rx_nmt(self, msg: Frame) -> None:
         if not self.nmt.on_command(bytes(msg.data)):
             self.rejected_frames += 1
 
-    def _rx_sync(self, msg: can.Message) -> None:
+    def _rx_sync(self, msg: Frame) -> None:
         state = self.nmt.state
         if state is NmtState.STOPPED or msg.dlc > SYNC_MAX_LENGTH:
             self.rejected_frames += 1
@@ -195,7 +193,7 @@ class CanopenDevice:
                 if payload is not None:
                     self._send(tpdo.cob_id, payload)
 
-    def _rx_sdo(self, msg: can.Message) -> None:
+    def _rx_sdo(self, msg: Frame) -> None:
         if self.nmt.state is NmtState.STOPPED:
             self.rejected_frames += 1
             return
@@ -206,7 +204,7 @@ class CanopenDevice:
         if response is not None:
             self._send(self._sdo_tx, response)
 
-    def _rx_rpdo(self, msg: can.Message) -> None:
+    def _rx_rpdo(self, msg: Frame) -> None:
         if self.nmt.state is not NmtState.OPERATIONAL:
             self.rejected_frames += 1
             return
@@ -215,7 +213,7 @@ class CanopenDevice:
             self.rejected_frames += 1
             self.emcy.signal(EMCY_PDO_LENGTH, EMCY_REGISTER_COMMUNICATION, source=rpdo.number)
 
-    def _rx_heartbeat(self, msg: can.Message) -> None:
+    def _rx_heartbeat(self, msg: Frame) -> None:
         if msg.dlc != 1:
             self.rejected_frames += 1
             return

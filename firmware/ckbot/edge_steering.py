@@ -23,11 +23,9 @@ import struct
 from collections.abc import Callable
 from typing import Final
 
-import can
-
 from canbench.firmware.ckbot.config import EdgeSteeringParams, load_firmware_params
 from canbench.firmware.ckbot.protocol import COMMAND_BASE, check_node_id, position_command
-from canbench.firmware.runtime.hal.can import data_frame
+from canbench.firmware.runtime.hal.can import Frame, data_frame
 from canbench.firmware.runtime.mcu import Mcu
 
 MOCAP_ID: Final = 0x050
@@ -97,7 +95,7 @@ class EdgeSteeringApp:
             except Exception:  # noqa: BLE001 - the receive path must survive anything
                 self.rejected_frames += 1
 
-    def _on_frame(self, msg: can.Message) -> None:
+    def _on_frame(self, msg: Frame) -> None:
         if msg.arbitration_id != MOCAP_ID or msg.is_remote_frame or msg.is_extended_id:
             self.rejected_frames += 1
             return

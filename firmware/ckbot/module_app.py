@@ -17,8 +17,6 @@ import math
 from collections.abc import Callable
 from typing import Final
 
-import can
-
 from canbench.firmware.ckbot.config import CkbotFirmwareParams, load_firmware_params
 from canbench.firmware.ckbot.control import (
     SLACK,
@@ -69,7 +67,7 @@ from canbench.firmware.ckbot.protocol import (
     check_node_id,
     emcy_payload,
 )
-from canbench.firmware.runtime.hal.can import data_frame
+from canbench.firmware.runtime.hal.can import Frame, data_frame
 from canbench.firmware.runtime.mcu import Mcu
 from canbench.firmware.runtime.task import FirmwareTask
 
@@ -212,7 +210,7 @@ class CkbotModuleApp:
                 self.internal_errors += 1
                 self.rejected_frames += 1
 
-    def _on_frame(self, msg: can.Message) -> None:
+    def _on_frame(self, msg: Frame) -> None:
         if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd:
             self.rejected_frames += 1
             return

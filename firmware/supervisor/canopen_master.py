@@ -29,8 +29,6 @@ from dataclasses import dataclass, field
 from enum import Enum
 from typing import Final
 
-import can
-
 from canbench.firmware.canopen.cob_id import (
     EMCY_BASE,
     HEARTBEAT_BASE,
@@ -45,7 +43,7 @@ from canbench.firmware.canopen.cob_id import (
     node_of,
 )
 from canbench.firmware.canopen.nmt_slave import NMT_ALL_NODES, NmtCommand, NmtState
-from canbench.firmware.runtime.hal.can import data_frame
+from canbench.firmware.runtime.hal.can import Frame, data_frame
 from canbench.firmware.runtime.rounding import round_half_even
 from canbench.firmware.supervisor.config import BusParams
 
@@ -206,7 +204,7 @@ class CanopenMaster:
         self,
         params: BusParams,
         drives: dict[int, str],
-        send: Callable[[can.Message], bool],
+        send: Callable[[Frame], bool],
     ) -> None:
         self.p = params
         self.send = send
@@ -219,7 +217,7 @@ class CanopenMaster:
         self.sdo_timeouts = 0
 
     # -- receive ------------------------------------------------------------------------------
-    def on_frame(self, msg: can.Message, now_s: float) -> bool:
+    def on_frame(self, msg: Frame, now_s: float) -> bool:
         """Handle a frame; False if it is none of the master's (the caller decides)."""
         if msg.is_extended_id or msg.is_remote_frame:
             return False

@@ -19,11 +19,10 @@ from enum import IntEnum
 from functools import lru_cache
 from importlib import resources
 
-import can
 import cantools
 from cantools.database.can import Database
 
-from canbench.firmware.runtime.hal.can import data_frame
+from canbench.firmware.runtime.hal.can import CanFrame, Frame, data_frame
 
 GRIPPER_COMMAND_ID = 0x6F0
 GRIPPER_STATUS_ID = 0x6F1
@@ -86,7 +85,7 @@ class HostInterface:
         self._status = db.get_message_by_frame_id(GRIPPER_STATUS_ID)
         self._torques = db.get_message_by_frame_id(GRIPPER_TORQUES_ID)
 
-    def decode_command(self, msg: can.Message) -> HostCommand | Rejected:
+    def decode_command(self, msg: CanFrame) -> HostCommand | Rejected:
         data = bytes(msg.data)
         sequence = data[1] if len(data) > 1 else 0
         if msg.is_remote_frame or len(data) != self._command.length:
@@ -119,7 +118,7 @@ class HostInterface:
         sequence: int,
         result: int,
         iterations: int,
-    ) -> can.Message:
+    ) -> Frame:
         data = self._status.encode(
             {
                 "Phase": phase,
@@ -136,7 +135,7 @@ class HostInterface:
 
     def encode_torques(
         self, squeeze_nm: float, left_nm: float, right_nm: float, width_m: float | None
-    ) -> can.Message:
+    ) -> Frame:
         width = 0 if width_m is None else round(max(width_m, 0.0) / WIDTH_STEP_M)
         data = self._torques.encode(
             {

@@ -23,7 +23,7 @@ from canbench.plant.can.bitstream import (
     frame_bits,
 )
 from canbench.plant.can.fault_confinement import ErrorCounters, ErrorState
-from canbench.plant.can.message import FrameFields
+from canbench.plant.can.message import Frame, frame_of
 from canbench.plant.can.tx_queue_full import TxQueueFull
 
 if TYPE_CHECKING:
@@ -36,9 +36,7 @@ MAILBOX_ORDERS = ("id", "fifo")
 class TxRequest:
     """A frame waiting for, or taking part in, arbitration."""
 
-    def __init__(
-        self, frame: FrameFields, key: int, bits: FrameBits, queued_ns: int, seq: int
-    ) -> None:
+    def __init__(self, frame: Frame, key: int, bits: FrameBits, queued_ns: int, seq: int) -> None:
         self.frame = frame
         self.key = key
         self.bits = bits
@@ -80,7 +78,7 @@ def _compile_filters(filters: Sequence[AcceptanceFilter]) -> tuple[_FilterGroup,
     return tuple((mask, extended, frozenset(ids)) for (mask, extended), ids in groups.items())
 
 
-def frame_bits_of(frame: FrameFields) -> FrameBits:
+def frame_bits_of(frame: Frame) -> FrameBits:
     """The exact bit count of a frame, validating it on the way."""
     if not (
         frame.is_extended_id
@@ -131,10 +129,10 @@ class CanController:
         self.connected = True
         self.wire: CanWire | None = None
         self._mailboxes: list[TxRequest] = []
-        self._queue: deque[tuple[FrameFields, int, FrameBits]] = deque()  # frame, queued at, bits
+        self._queue: deque[tuple[Frame, int, FrameBits]] = deque()  # frame, queued at, bits
         self._filters: tuple[AcceptanceFilter, ...] = ()
         self._filter_groups: tuple[_FilterGroup, ...] = ()
-        self._rx_handlers: list[Callable[[can.Message], None]] = []
+        self._rx_handlers: list[Callable[[Frame], None]] = []
         self._seq = 0
         self.suspend_until_ns = 0
         self.frames_sent = 0
@@ -159,9 +157,10 @@ class CanController:
         return len(self._mailboxes) + len(self._queue)
 
     # -- transmit -----------------------------------------------------------------------------
-    def send(self, msg: can.Message) -> None:
-        """Queue a frame for transmission; raises ValueError for a malformed frame."""
-        frame = FrameFields(msg)
+    def send(self, msg: can.Message | Frame) -> None:
+        """Queue a frame for transmission; raises ValueError for a malformed frame (TypeError
+        for a Message's field of the wrong type)."""
+        frame = msg if isinstance(msg, Frame) else frame_of(msg)
         bits = frame_bits_of(frame)  # validates the frame before it is accepted
         now = self.wire.kernel.now_ns if self.wire is not None else 0
         if len(self._mailboxes) < self.mailbox_count:
@@ -173,7 +172,7 @@ class CanController:
         if self.wire is not None:
             self.wire.notify_pending(self)
 
-    def _load_mailbox(self, frame: FrameFields, queued_ns: int, bits: FrameBits) -> None:
+    def _load_mailbox(self, frame: Frame, queued_ns: int, bits: FrameBits) -> None:
         """Mailboxes are kept in offer order, so the head is always the first one: by id, the
         lowest key first and the older of equal keys first; else the oldest first."""
         self._seq += 1
@@ -213,10 +212,12 @@ class CanController:
         self._filters = tuple(filters)
         self._filter_groups = _compile_filters(self._filters)
 
-    def add_rx_handler(self, handler: Callable[[can.Message], None]) -> None:
+    def add_rx_handler(self, handler: Callable[[Frame], None]) -> None:
+        """`handler(frame)` for every frame that passes the filters; the Frame is shared with
+        the other receivers, so a handler never changes it (`as_message` makes a Message)."""
         self._rx_handlers.append(handler)
 
-    def remove_rx_handler(self, handler: Callable[[can.Message], None]) -> None:
+    def remove_rx_handler(self, handler: Callable[[Frame], None]) -> None:
         self._rx_handlers.remove(handler)
 
     def accepts(self, arbitration_id: int, is_extended: bool) -> bool:
@@ -227,19 +228,18 @@ class CanController:
                 return True
         return False
 
-    def deliver(self, msg: can.Message) -> None:
+    def deliver(self, frame: Frame) -> None:
         """A frame seen on the wire (or looped back) reaches this controller."""
-        if not self.accepts(msg.arbitration_id, msg.is_extended_id):
+        if not self.accepts(frame.arbitration_id, frame.is_extended_id):
             self.frames_filtered += 1
             return
-        self.receive_accepted(msg)
+        self.receive_accepted(frame)
 
-    def receive_accepted(self, msg: can.Message) -> None:
-        """Hand a frame that passed the filters to the handlers (the wire filters first, so it
-        copies a frame only for the controllers that keep it)."""
+    def receive_accepted(self, frame: Frame) -> None:
+        """Hand a frame that passed the filters to the handlers."""
         self.frames_received += 1
         for handler in self._rx_handlers:
-            handler(msg)
+            handler(frame)
 
     def on_rx_success(self) -> None:
         self.counters.on_rx_success()

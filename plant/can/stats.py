@@ -80,14 +80,15 @@ class BusStatistics:
         busy_ns = event.end_ns - event.start_ns
         if event.kind is WireEventKind.FRAME:
             busy_ns += self._intermission_ns
-            msg = event.msg
-            if msg.is_remote_frame:
+            frame = event.frame
+            assert frame is not None  # a completed frame's event carries its fields
+            if frame.is_remote_frame:
                 self.remote_frames += 1
             else:
                 self.data_frames += 1
-            if msg.is_fd:
+            if frame.is_fd:
                 self.fd_frames += 1
-            arbitration_id = msg.arbitration_id
+            arbitration_id = frame.arbitration_id
             self.per_id_frames[arbitration_id] = self.per_id_frames.get(arbitration_id, 0) + 1
             latency = self.latency.get(arbitration_id)
             if latency is None:

@@ -15,7 +15,6 @@ arbitration is always scheduled as an event rather than run inside `send`.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 from enum import Enum
 from typing import Final
 
@@ -30,7 +29,7 @@ from canbench.plant.can.fault_confinement import (
     ErrorState,
 )
 from canbench.plant.can.faults import WireFaults
-from canbench.plant.can.message import received_copy
+from canbench.plant.can.message import Frame, as_message, received
 from canbench.plant.kernel import NS_PER_S, PRIORITY_WIRE, EventHandle, Kernel
 
 #: SocketCAN error-frame class bits (linux/can/error.h) used for the error frames the wire logs.
@@ -45,17 +44,42 @@ class WireEventKind(Enum):
     ERROR = "error"
 
 
-@dataclass(frozen=True)
 class WireEvent:
-    """What a tap sees: a completed frame or an error frame, with its timing."""
+    """What a tap sees: a completed frame or an error frame, with its timing.
 
-    kind: WireEventKind
-    msg: can.Message
-    sender: str
-    start_ns: int
-    end_ns: int
-    bits: int
-    queued_ns: int
+    `frame` is a completed frame as its receivers got it (None for an error frame); `msg` is
+    it as python-can receives it, built the first time a tap asks (shared by every tap), so a
+    tap that only counts frames, as the bus statistics do, costs no Message per frame.
+    """
+
+    def __init__(
+        self,
+        kind: WireEventKind,
+        frame: Frame | None,
+        sender: str,
+        start_ns: int,
+        end_ns: int,
+        bits: int,
+        queued_ns: int,
+        error: can.Message | None = None,
+    ) -> None:
+        self.kind = kind
+        self.frame = frame
+        self.sender = sender
+        self.start_ns = start_ns
+        self.end_ns = end_ns
+        self.bits = bits
+        self.queued_ns = queued_ns
+        self._msg = error
+
+    @property
+    def msg(self) -> can.Message:
+        msg = self._msg
+        if msg is None:
+            frame = self.frame
+            assert frame is not None  # only an error event has no frame, and it has its msg
+            msg = self._msg = as_message(frame)
+        return msg
 
 
 class CanWire:
@@ -202,6 +226,7 @@ class CanWire:
         sender.on_tx_done(request)
         arbitration_id = frame.arbitration_id
         is_extended = frame.is_extended_id
+        rx = received(frame, timestamp, self.name, True)  # one for every receiver and tap
         for controller in self.controllers:
             if controller is sender or not controller.connected:
                 continue
@@ -215,16 +240,16 @@ class CanWire:
             if drop_for is not None and (not drop_for or controller.name in drop_for):
                 continue
             if controller.accepts(arbitration_id, is_extended):
-                controller.receive_accepted(received_copy(frame, timestamp, self.name, True))
+                controller.receive_accepted(rx)
             else:
                 controller.frames_filtered += 1
         if sender.loopback:
-            sender.deliver(received_copy(frame, timestamp, self.name, False))
+            sender.deliver(received(frame, timestamp, self.name, False))
         self.frames += 1
         if self._taps:
             event = WireEvent(
                 WireEventKind.FRAME,
-                received_copy(frame, timestamp, self.name, True),
+                rx,
                 sender.name,
                 start_ns,
                 now,
@@ -258,12 +283,13 @@ class CanWire:
             )
             event = WireEvent(
                 WireEventKind.ERROR,
-                error,
+                None,
                 sender.name,
                 start_ns,
                 now,
                 error_bits,
                 request.queued_ns,
+                error,
             )
             for tap in tuple(self._taps):
                 tap(event)

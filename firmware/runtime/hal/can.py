@@ -9,8 +9,10 @@ tenth of a gripper bench's run time).
 Firmware does not get exceptions from hardware: `send` returns False when the frame is
 malformed or the TX mailboxes and queue are full, and `receive` returns None when the RX FIFO is
 empty. The FIFO counts overruns instead of growing. Firmware calls the peripheral from its
-tasks, inside kernel events. `data_frame(id, data)` builds the classic 11-bit data frames
-firmware sends (a python-can Message, without its constructor's cost).
+tasks, inside kernel events. Frames are `Frame`s (plant/can/message.py), not python-can
+Messages: `data_frame(id, data)` builds the classic 11-bit data frames firmware sends, and
+`send` takes a Message too (tests, tools); a handler that reads frames takes a `CanFrame`,
+which either satisfies.
 """
 
 from __future__ import annotations
@@ -23,11 +25,11 @@ import can
 
 from canbench.busdrivers.interface import BUS_STATES
 from canbench.plant.can.controller import CanController, acceptance_filters
-from canbench.plant.can.message import data_frame
+from canbench.plant.can.message import CanFrame, Frame, data_frame, frame_of
 from canbench.plant.can.wire import CanWire
 from canbench.plant.world import World
 
-__all__ = ["CanPeripheral", "data_frame"]
+__all__ = ["CanFrame", "CanPeripheral", "Frame", "data_frame"]
 DEFAULT_RX_FIFO_FRAMES: Final = 64
 TX_MAILBOXES: Final = 3
 
@@ -52,7 +54,7 @@ class CanPeripheral:
         #: the controller while powered (a reset or power loss takes it off the wire)
         self.controller: CanController | None = None
         self._wire: CanWire | None = None
-        self._fifo: deque[can.Message] = deque()
+        self._fifo: deque[Frame] = deque()
         self.tx_dropped = 0
         self.rx_overruns = 0
         self._filters: can.typechecking.CanFilters | None = None
@@ -88,31 +90,35 @@ class CanPeripheral:
         if self.controller is not None:
             self.controller.set_filters(acceptance_filters(filters))
 
-    def send(self, msg: can.Message) -> bool:
+    def send(self, msg: Frame | can.Message) -> bool:
         """Queue a classic CAN frame; False if off, malformed or no room (counted)."""
         controller = self.controller
         if controller is None:
             return False
         try:
-            if msg.is_error_frame or msg.is_fd:
-                raise ValueError("a CAN 2.0 controller sends data and remote frames only")
+            if not isinstance(msg, Frame):
+                if msg.is_error_frame:
+                    raise ValueError("error frames are the wire's, a controller cannot send one")
+                msg = frame_of(msg)
+            if msg.is_fd:
+                raise ValueError("a CAN 2.0 controller sends classic frames only")
             controller.send(msg)
         except (ValueError, TypeError, can.CanOperationError):  # malformed, or TX queue full
             self.tx_dropped += 1
             return False
         return True
 
-    def _on_frame(self, msg: can.Message) -> None:
+    def _on_frame(self, frame: Frame) -> None:
         if len(self._fifo) >= self.rx_fifo_frames:
             self.rx_overruns += 1  # the message RAM is full: the frame is lost, and counted
             return
-        self._fifo.append(msg)
+        self._fifo.append(frame)
 
-    def receive(self) -> can.Message | None:
+    def receive(self) -> Frame | None:
         """The oldest frame in the RX FIFO, None if it is empty."""
         return self._fifo.popleft() if self._fifo else None
 
-    def drain(self) -> list[can.Message]:
+    def drain(self) -> list[Frame]:
         """Every frame waiting in the RX FIFO, oldest first (it is empty afterwards)."""
         frames = list(self._fifo)
         self._fifo.clear()
