@@ -269,6 +269,15 @@ def test_classic_fast_path_is_the_real_bitstream(ident, data):
     assert fb == frame_bits(ident, data)
 
 
+@pytest.mark.parametrize("ident", [0x000, 0x7FF])
+@pytest.mark.parametrize("fill", [0x00, 0xFF])
+def test_classic_fast_path_holds_for_the_most_stuffed_frames(ident, fill):
+    data = bytes([fill]) * 8  # runs of equal bits: a stuff bit every four bits
+    fb = classic_frame_bits(ident, data)
+    assert fb == frame_bits(ident, data)
+    assert fb.total_bits == len(frame_bitstream(ident, data, dlc=8))
+
+
 @pytest.mark.parametrize(("ident", "data"), [(0x800, b""), (-1, b"\x01"), (0x123, bytes(9))])
 def test_classic_fast_path_refuses_what_frame_bits_refuses(ident, data):
     with pytest.raises(FrameError):

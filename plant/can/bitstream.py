@@ -339,8 +339,18 @@ def classic_frame_bits(arbitration_id: int, data: bytes) -> FrameBits:
     entry = stuff_table[state | (crc >> 7)]  # the CRC's first 8 bits, then its last 7
     stuff += entry & 3
     stuff += _STUFF_TABLE_7[(entry >> 3) | (crc & 0x7F)] & 3
-    total = CAN_FRAME_HEADER_SFF_BITS + 8 * n + CRC15_BITS + stuff + _CLASSIC_TAIL_BITS
-    return _frame_bits_value(total, 0, stuff, 0)
+    row = _CLASSIC_BITS[n]
+    result = row[stuff]
+    if result is None:
+        total = CAN_FRAME_HEADER_SFF_BITS + 8 * n + CRC15_BITS + stuff + _CLASSIC_TAIL_BITS
+        result = row[stuff] = _frame_bits_value(total, 0, stuff, 0)
+    return result
+
+
+#: classic_frame_bits' results by data length and stuff bits (at most (19 + 64 + 15 - 1) // 4
+#: = 24): two list indexings instead of `_frame_bits_value`'s tuple key, which was the larger
+#: part of the function's cost
+_CLASSIC_BITS: Final[list[list[FrameBits | None]]] = [[None] * 32 for _ in range(9)]
 
 
 def _classic_header(
