@@ -8,7 +8,9 @@ The queue is a heap of distinct event keys, time and priority packed into one in
 from each key to its callbacks in the order they were scheduled. The keys stay below 2**62, the
 machine-word ints compiled code computes with inline: a key that also packed a sequence number
 was a heap-allocated big int, and building, shifting, hashing and comparing those was a fifth
-of a gripper bench's run.
+of a gripper bench's run. Once scheduled, a key travels as the one Python int object (typed
+`object`) that the heap, the dict and the task or handle share: compiled code computes a key
+unboxed, and each boxing of it allocates a new int.
 
 The kernel is single-threaded by design; `lock` serialises access for code that drives it from
 other threads (python-can notifiers, the real-time pacer, bridges).
@@ -20,7 +22,7 @@ import hashlib
 import heapq
 import threading
 from collections.abc import Callable
-from typing import Final
+from typing import Final, cast
 
 import numpy as np
 
@@ -48,13 +50,14 @@ _PRIORITY_BITS: Final = 8
 MAX_PRIORITY: Final = (1 << _PRIORITY_BITS) - 1
 #: the latest instant a key can hold as a machine-word int (2**54 ns: 208 days)
 MAX_TIME_NS: Final = (1 << (62 - _PRIORITY_BITS)) - 1
-#: heapq's functions held as C constants rather than looked up in the module at every event
-_heappush: Final = heapq.heappush
-_heappop: Final = heapq.heappop
+#: heapq's functions held as C constants rather than looked up in the module at every event,
+#: typed for the boxed keys the heap holds (ints, which heapq compares as they are)
+_heappush: Final = cast(Callable[[list[object], object], None], heapq.heappush)
+_heappop: Final = cast(Callable[[list[object]], object], heapq.heappop)
 
 
-def _time_of(key: int) -> int:
-    return key >> _PRIORITY_BITS
+def _time_of(key: object) -> int:
+    return cast(int, key) >> _PRIORITY_BITS
 
 
 class EventHandle:
@@ -64,7 +67,7 @@ class EventHandle:
     scheduled later at the same instant with the same callback.
     """
 
-    def __init__(self, kernel: Kernel, key: int, callback: Callable[[], None]) -> None:
+    def __init__(self, kernel: Kernel, key: object, callback: Callable[[], None]) -> None:
         self._kernel = kernel
         self._key = key
         self._callback = callback
@@ -90,9 +93,9 @@ class Kernel:
     def __init__(self, seed: int = 0) -> None:
         self.seed = seed
         self.lock = threading.RLock()
-        self._queue: list[int] = []  # a heap of the distinct keys of pending events
+        self._queue: list[object] = []  # a heap of the distinct keys of pending events
         #: key -> the callbacks due at it, in scheduling order (pending events only)
-        self._buckets: dict[int, list[Callable[[], None]]] = {}
+        self._buckets: dict[object, list[Callable[[], None]]] = {}
         self._now_ns = 0
         self._running_thread: int | None = None
         self._stop_requested = False
@@ -122,15 +125,15 @@ class Kernel:
     def call_at(
         self, time_ns: int, callback: Callable[[], None], priority: int = PRIORITY_DEFAULT
     ) -> EventHandle:
-        key = self._key_of(time_ns, priority)
+        key: object = self._key_of(time_ns, priority)
         handle = EventHandle(self, key, callback)
         self._enqueue(key, handle)
         return handle
 
-    def push(self, time_ns: int, callback: Callable[[], None], priority: int) -> int:
+    def push(self, time_ns: int, callback: Callable[[], None], priority: int) -> object:
         """`call_at` without the handle object, for hot paths: returns the event's key, which
         `cancel` takes with the same callback."""
-        key = self._key_of(time_ns, priority)
+        key: object = self._key_of(time_ns, priority)
         self._enqueue(key, callback)
         return key
 
@@ -143,7 +146,7 @@ class Kernel:
             raise KernelError(f"cannot schedule at {time_ns} ns: the clock ends at {MAX_TIME_NS}")
         return time_ns << _PRIORITY_BITS | priority
 
-    def _enqueue(self, key: int, callback: Callable[[], None]) -> None:
+    def _enqueue(self, key: object, callback: Callable[[], None]) -> None:
         bucket = self._buckets.get(key)
         if bucket is None:
             self._buckets[key] = [callback]
@@ -151,11 +154,11 @@ class Kernel:
         else:
             bucket.append(callback)
 
-    def is_pending(self, key: int, callback: Callable[[], None]) -> bool:
+    def is_pending(self, key: object, callback: Callable[[], None]) -> bool:
         bucket = self._buckets.get(key)
         return bucket is not None and any(pending is callback for pending in bucket)
 
-    def cancel(self, key: int, callback: Callable[[], None]) -> None:
+    def cancel(self, key: object, callback: Callable[[], None]) -> None:
         """Drop the pending event `callback` at `key` (a no-op if it already ran or was
         cancelled); an emptied key leaves the heap when it reaches the top."""
         bucket = self._buckets.get(key)
@@ -224,15 +227,16 @@ class Kernel:
             self._running_thread = threading.get_ident()
             try:
                 while queue:
-                    key = queue[0]
+                    entry = queue[0]
+                    key = cast(int, entry)
                     if key >= past_end:
                         break
-                    bucket = buckets[key]
+                    bucket = buckets[entry]
                     if len(bucket) > 1:
                         callback = bucket.pop(0)
                     else:  # the key's last event: it leaves the queue before it runs
                         _heappop(queue)
-                        del buckets[key]
+                        del buckets[entry]
                         if not bucket:  # cancelled
                             continue
                         callback = bucket[0]
@@ -308,7 +312,7 @@ class PeriodicTask:
         self._jitter_ns = seconds_to_ns(jitter_s)
         self._rng = kernel.rng(f"jitter:{name}") if jitter_s > 0 else None
         self._next_nominal_ns = kernel.now_ns + seconds_to_ns(offset_s)
-        self._key: int | None = None
+        self._key: object = None  # the pending activation's key, None when stopped
         self._schedule(self._next_nominal_ns)
 
     @property
@@ -321,7 +325,8 @@ class PeriodicTask:
             when += int(self._rng.integers(0, self._jitter_ns))
         kernel = self.kernel
         now = kernel._now_ns
-        self._key = key = kernel._key_of(when if when > now else now, self.priority)
+        key: object = kernel._key_of(when if when > now else now, self.priority)
+        self._key = key
         kernel._enqueue(key, self)  # the task is its own queued callback
 
     def __call__(self) -> None:
