@@ -9,20 +9,10 @@ configuration error on a real bus; here the node attached first goes first, dete
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import TypeVar
-
 from canbench.plant.can.controller import TxRequest
 
-Node = TypeVar("Node")
 
-
-def arbitrate(candidates: Sequence[tuple[Node, TxRequest]]) -> tuple[Node, TxRequest]:
-    """Pick the winning (node, request) pair; `candidates` is in attachment order."""
-    if not candidates:
-        raise ValueError("arbitration needs at least one candidate frame")
-    best = candidates[0]
-    for candidate in candidates[1:]:
-        if candidate[1].key < best[1].key:
-            best = candidate
-    return best
+def wins(request: TxRequest, best: TxRequest | None) -> bool:
+    """True if `request` beats `best`, the winner so far among the frames offered before it
+    (in attachment order; None: it is the first)."""
+    return best is None or request.key < best.key

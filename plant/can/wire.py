@@ -20,7 +20,7 @@ from typing import Final
 
 import can
 
-from canbench.plant.can.arbitration import arbitrate
+from canbench.plant.can.arbitration import wins
 from canbench.plant.can.bitstream import ERROR_FRAME_BITS, INTERMISSION_BITS
 from canbench.plant.can.controller import CanController, TxRequest
 from canbench.plant.can.fault_confinement import (
@@ -108,8 +108,11 @@ class CanWire:
         self._busy_until_ns = 0
         self._intermission_ns = self.bit_time_ns(INTERMISSION_BITS)
         #: the pending arbitration's raw kernel entry (never cancelled, so no handle is needed)
-        self._arbitration: int | None = None
+        self._arbitration: object = None
         self._arbitrate_callback = self._arbitrate  # one bound method, not one per frame
+        self._end_frame_callback = self._end_frame
+        #: the frame on the bus until its end of frame: sender, request, start, drop verdict
+        self._in_flight: tuple[CanController, TxRequest, int, frozenset[str] | None] | None = None
         self._idle_since_ns = 0
         self._recovery: EventHandle | None = None
         self._bus_off: list[CanController] = []
@@ -166,11 +169,13 @@ class CanWire:
         if now < self._busy_until_ns:  # a frame started since this was scheduled
             self._arbitrate_at(self._busy_until_ns)
             return
-        candidates: list[tuple[CanController, TxRequest]] = []
+        sender: CanController | None = None
+        best: TxRequest | None = None
+        contenders = 0
         wake_ns: int | None = None
         faults = self.faults
         delays = faults.has_delays
-        for controller in self.controllers:
+        for controller in self.controllers:  # in attachment order
             request = controller.head()
             if request is None:
                 continue
@@ -180,15 +185,16 @@ class CanWire:
             if ready_ns > now:
                 wake_ns = ready_ns if wake_ns is None else min(wake_ns, ready_ns)
                 continue
-            candidates.append((controller, request))
-        if not candidates:
+            contenders += 1
+            if wins(request, best):
+                sender, best = controller, request
+        if sender is None or best is None:
             if wake_ns is not None:
                 self._arbitrate_at(wake_ns)
             return
         self._count_idle_recovery(now)
-        sender, request = arbitrate(candidates)
-        self._transmit(sender, request, now)
-        if len(candidates) > 1 or sender.pending > 1 or wake_ns is not None:
+        self._transmit(sender, best, now)
+        if contenders > 1 or sender.pending > 1 or wake_ns is not None:
             self._arbitrate_at(self._busy_until_ns)  # the losers try again at the next idle
 
     def _transmit(self, sender: CanController, request: TxRequest, start_ns: int) -> None:
@@ -207,19 +213,16 @@ class CanWire:
         on_wire_ns = request.bits.duration_ns(self.bitrate_bps, self.data_bitrate_bps)
         self._busy_until_ns = start_ns + on_wire_ns
         eof_ns = self._busy_until_ns - self._intermission_ns
-        drop_for = verdict.drop_for
-        self.kernel.push(  # never cancelled: no handle needed
-            eof_ns, lambda: self._end_frame(sender, request, start_ns, drop_for), PRIORITY_WIRE
-        )
+        # one frame occupies the bus at a time: the wire holds it, not a closure per frame
+        self._in_flight = (sender, request, start_ns, verdict.drop_for)
+        self.kernel.push(eof_ns, self._end_frame_callback, PRIORITY_WIRE)  # never cancelled
 
     # -- completion ---------------------------------------------------------------------------
-    def _end_frame(
-        self,
-        sender: CanController,
-        request: TxRequest,
-        start_ns: int,
-        drop_for: frozenset[str] | None,
-    ) -> None:
+    def _end_frame(self) -> None:
+        in_flight = self._in_flight
+        assert in_flight is not None  # this event is scheduled only with a frame on the bus
+        sender, request, start_ns, drop_for = in_flight
+        self._in_flight = None
         now = self.kernel.now_ns
         frame = request.frame
         timestamp = now / NS_PER_S

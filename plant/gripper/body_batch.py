@@ -42,6 +42,7 @@ class BodyBatch:
         drive_base = [order[body.id] * drive.float_stride for body in bodies]
         self._angle = [base + state[pb.BodyFields.ANGLE][0] for base in state_base]
         self._position_x = [base + state[pb.BodyFields.POSITION][0] for base in state_base]
+        self._position_y = [base + state[pb.BodyFields.POSITION][0] + 1 for base in state_base]
         self._velocity_x = [base + state[pb.BodyFields.VELOCITY][0] for base in state_base]
         self._angular_velocity = [
             base + state[pb.BodyFields.ANGULAR_VELOCITY][0] for base in state_base
@@ -100,6 +101,9 @@ class BodyBatch:
 
     def position_x(self, body: int) -> float:
         return self._state[self._position_x[body]]
+
+    def position_y(self, body: int) -> float:
+        return self._state[self._position_y[body]]
 
     def velocity_x(self, body: int) -> float:
         return self._state[self._velocity_x[body]]

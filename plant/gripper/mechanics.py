@@ -136,15 +136,12 @@ class GripperMechanics:
         # added or removed mid-step (about 2 us a call); this space has neither, and the batch
         # below refuses a change of its bodies
         self._cp_space = self.space._space
-        # the bodies the motors drive, by index: 0, 1 the fingers, 2, 3 the lower rollers
+        # by index: 0, 1 the fingers, 2, 3 the lower rollers (the bodies the motors drive),
+        # 4 the object if there is one (its pose read with the others, for the ground truth)
+        bodies = [self.left_finger, self.right_finger]
+        bodies += [self.left_rollers.lower, self.right_rollers.lower]
         self._batch = BodyBatch(
-            self.space,
-            (
-                self.left_finger,
-                self.right_finger,
-                self.left_rollers.lower,
-                self.right_rollers.lower,
-            ),
+            self.space, bodies if self.object_body is None else [*bodies, self.object_body]
         )
         # (motor, batch body, sign, inertia, index of its sums)
         self._roller_drives = (
@@ -316,15 +313,15 @@ class GripperMechanics:
     # -- ground truth ----------------------------------------------------------------------------
     def opening_width_m(self) -> float:
         """Gap between the roller surfaces."""
-        g = self.config.geometry
-        return self.right_finger.position.x - self.left_finger.position.x - g.roller_diameter_m
+        batch = self._batch
+        return batch.position_x(1) - batch.position_x(0) - self.config.geometry.roller_diameter_m
 
     def object_pose(self) -> tuple[float, float, float] | None:
         """(x_m, y_m, angle_rad) of the object, None without one."""
-        body = self.object_body
-        if body is None:
+        if self.object_body is None:
             return None
-        return body.position.x, body.position.y, body.angle
+        batch = self._batch
+        return batch.position_x(4), batch.position_y(4), batch.angle(4)
 
     def contact_flags(self) -> ContactFlags:
         touching: set[str] = set()
