@@ -50,7 +50,19 @@ SW_CST_FOLLOWS = 0x1000
 POWERED = frozenset({State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE, State.FAULT_REACTION_ACTIVE})
 
 
+def _statusword_base(state: State) -> int:
+    bits = state.value | SW_REMOTE
+    if state is not State.NOT_READY_TO_SWITCH_ON:
+        bits |= SW_VOLTAGE_ENABLED
+    return bits
+
+
 class Cia402:
+    _state: State
+    #: the state bits plus voltage enabled (the bridge supply is present) and remote, kept with
+    #: the state: an Enum's `.value` is interpreted Python, and the TPDOs read it at every SYNC
+    statusword_base: int
+
     def __init__(
         self,
         *,
@@ -66,16 +78,17 @@ class Cia402:
         self.transitions = 0
 
     @property
-    def powered(self) -> bool:
-        return self.state in POWERED
+    def state(self) -> State:
+        return self._state
+
+    @state.setter
+    def state(self, state: State) -> None:
+        self._state = state
+        self.statusword_base = _statusword_base(state)
 
     @property
-    def statusword_base(self) -> int:
-        """The state bits plus voltage enabled (the bridge supply is present) and remote."""
-        bits = self.state.value | SW_REMOTE
-        if self.state is not State.NOT_READY_TO_SWITCH_ON:
-            bits |= SW_VOLTAGE_ENABLED
-        return bits
+    def powered(self) -> bool:
+        return self.state in POWERED
 
     def initialised(self) -> None:
         """Transition 1: self-test and initialisation done."""

@@ -104,7 +104,7 @@ def cia402_state(statusword: int) -> Cia402State | None:
 
 
 #: the controlword that moves a drive one step toward OPERATION ENABLED
-_TOWARD_ENABLED = {
+_TOWARD_ENABLED: Final = {
     Cia402State.NOT_READY: CW_DISABLE_VOLTAGE,
     Cia402State.SWITCH_ON_DISABLED: CW_SHUTDOWN,
     Cia402State.READY_TO_SWITCH_ON: CW_SWITCH_ON,
@@ -113,6 +113,12 @@ _TOWARD_ENABLED = {
     Cia402State.QUICK_STOP_ACTIVE: CW_DISABLE_VOLTAGE,
     Cia402State.FAULT_REACTION_ACTIVE: CW_DISABLE_VOLTAGE,
 }
+#: the same for each combination of a statusword's state bits: a dict keyed by an Enum hashes
+#: it in interpreted Python, and the master asks three times a cycle (FAULT is handled apart)
+_TOWARD_ENABLED_OF_BITS: Final = tuple(
+    CW_DISABLE_VOLTAGE if state is None else _TOWARD_ENABLED.get(state, CW_DISABLE_VOLTAGE)
+    for state in _STATE_OF_BITS
+)
 
 # -- frame layouts (drive EDS / DBC) ------------------------------------------------------------
 RPDO1 = struct.Struct("<Hh")  # controlword 0x6040, target torque 0x6071 (per mille)
@@ -429,16 +435,14 @@ class CanopenMaster:
             self.send(data_frame(RPDO1_BASE + node, RPDO1.pack(controlword, permille)))
 
     def _controlword(self, drive: DriveProxy) -> int:
-        if not self.enable_wanted:
+        statusword = drive.statusword
+        if not self.enable_wanted or statusword is None:
             return CW_DISABLE_VOLTAGE
-        state = drive.cia402
-        if state is None:
-            return CW_DISABLE_VOLTAGE
-        if state is Cia402State.FAULT:
+        if cia402_state(statusword) is Cia402State.FAULT:
             # a fault reset is the rising edge of bit 7: alternate 0 and 0x80
             drive.fault_reset_edge = not drive.fault_reset_edge
             return CW_FAULT_RESET if drive.fault_reset_edge else CW_DISABLE_VOLTAGE
-        return _TOWARD_ENABLED[state]
+        return _TOWARD_ENABLED_OF_BITS[statusword & STATUS_MASK_LONG]
 
     @staticmethod
     def permille(drive: DriveProxy, torque_nm: float) -> int:
