@@ -64,6 +64,8 @@ from canbench.plant.gripper.objects import ObjectSpec
 from canbench.plant.motors import DcMotor
 
 GRIPPER_GROUP: Final = 1  # shapes of one group never collide with each other in pymunk
+#: math.expm1 as a C constant: compiled, `math.expm1` is a module attribute lookup per call
+_expm1: Final = math.expm1
 
 
 @dataclass(frozen=True)
@@ -90,7 +92,7 @@ def _drive_torque_nm(a: float, c: float, speed: float, inertia: float, h: float)
     x = c * h / inertia
     if x < 1e-12:
         return a - c * speed
-    return inertia * (a / c - speed) * -math.expm1(-x) / h
+    return inertia * (a / c - speed) * -_expm1(-x) / h
 
 
 class GripperMechanics:
