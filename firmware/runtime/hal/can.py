@@ -3,8 +3,8 @@
 The peripheral is the same controller model a `canbench` python-can bus sits on (TX mailboxes,
 the software TX queue, acceptance filters, fault confinement), with the small RX FIFO of an
 MCU's message RAM in front of it instead of python-can's receive queue: firmware reads its
-hardware's registers, not a python-can bus, so its frames skip that layer's Python (about a
-tenth of a gripper bench's run time).
+hardware's registers, not a python-can bus, so its frames skip that layer's Python (7 % of a
+gripper bench's instructions).
 
 Firmware does not get exceptions from hardware: `send` returns False when the frame is
 malformed or the TX mailboxes and queue are full, and `receive` returns None when the RX FIFO is
@@ -26,7 +26,6 @@ import can
 from canbench.busdrivers.interface import BUS_STATES
 from canbench.plant.can.controller import CanController, acceptance_filters
 from canbench.plant.can.message import CanFrame, Frame, data_frame, frame_of
-from canbench.plant.can.wire import CanWire
 from canbench.plant.world import World
 
 __all__ = ["CanFrame", "CanPeripheral", "Frame", "data_frame"]
@@ -53,7 +52,6 @@ class CanPeripheral:
         self.tx_queue_len = tx_queue_len
         #: the controller while powered (a reset or power loss takes it off the wire)
         self.controller: CanController | None = None
-        self._wire: CanWire | None = None
         self._fifo: deque[Frame] = deque()
         self.tx_dropped = 0
         self.rx_overruns = 0
@@ -71,17 +69,17 @@ class CanPeripheral:
         )
         controller.set_filters(acceptance_filters(self._filters))
         controller.add_rx_handler(self._on_frame)
-        wire = self.world.wire(self.channel)
         with self.world.kernel.lock:
-            wire.attach(controller)
-        self.controller, self._wire = controller, wire
+            self.world.wire(self.channel).attach(controller)
+        self.controller = controller
 
     def power_off(self) -> None:
         """Reset or power loss: pending frames, filters and error counters are gone."""
-        if self.controller is not None and self._wire is not None:
+        controller = self.controller
+        if controller is not None and controller.wire is not None:
             with self.world.kernel.lock:
-                self._wire.detach(self.controller)
-        self.controller = self._wire = None
+                controller.wire.detach(controller)
+        self.controller = None
         self._fifo.clear()
         self._filters = None
 
