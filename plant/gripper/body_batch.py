@@ -42,7 +42,6 @@ class BodyBatch:
         drive_base = [order[body.id] * drive.float_stride for body in bodies]
         self._angle = [base + state[pb.BodyFields.ANGLE][0] for base in state_base]
         self._position_x = [base + state[pb.BodyFields.POSITION][0] for base in state_base]
-        self._position_y = [base + state[pb.BodyFields.POSITION][0] + 1 for base in state_base]
         self._velocity_x = [base + state[pb.BodyFields.VELOCITY][0] for base in state_base]
         self._angular_velocity = [
             base + state[pb.BodyFields.ANGULAR_VELOCITY][0] for base in state_base
@@ -103,7 +102,7 @@ class BodyBatch:
         return self._state[self._position_x[body]]
 
     def position_y(self, body: int) -> float:
-        return self._state[self._position_y[body]]
+        return self._state[self._position_x[body] + 1]  # a position is x then y
 
     def velocity_x(self, body: int) -> float:
         return self._state[self._velocity_x[body]]

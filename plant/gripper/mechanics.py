@@ -140,11 +140,15 @@ class GripperMechanics:
         self._cp_space = self.space._space
         # by index: 0, 1 the fingers, 2, 3 the lower rollers (the bodies the motors drive),
         # 4 the object if there is one (its pose read with the others, for the ground truth)
-        bodies = [self.left_finger, self.right_finger]
-        bodies += [self.left_rollers.lower, self.right_rollers.lower]
-        self._batch = BodyBatch(
-            self.space, bodies if self.object_body is None else [*bodies, self.object_body]
-        )
+        bodies = [
+            self.left_finger,
+            self.right_finger,
+            self.left_rollers.lower,
+            self.right_rollers.lower,
+        ]
+        if self.object_body is not None:
+            bodies.append(self.object_body)
+        self._batch = BodyBatch(self.space, bodies)
         # (motor, batch body, sign, inertia, index of its sums)
         self._roller_drives = (
             (self.left_motor, 2, self.left_rollers.inward_sign, self.left_rollers.inertia_kg_m2, 2),
