@@ -1,5 +1,6 @@
 """The virtual clock: integer time, deterministic order, periodic tasks, drift and jitter."""
 
+import numpy as np
 import pytest
 
 from canbench.plant.kernel import MAX_TIME_NS, NS_PER_S, Kernel, KernelError
@@ -156,3 +157,35 @@ def test_time_cannot_be_advanced_from_inside_an_event():
     kernel.run_for(0.1)
     assert len(errors) == 1
     assert kernel.now_ns == NS_PER_S // 10
+
+
+def test_events_run_in_time_priority_and_scheduling_order():
+    kernel = Kernel()
+    rng = np.random.default_rng(7)
+    seen = []
+    expected = []
+    for n in range(500):
+        time_ns = int(rng.integers(0, 50))
+        priority = int(rng.integers(0, 3))
+        handle = kernel.call_at(time_ns, lambda n=n: seen.append(n), priority)
+        if rng.random() < 0.2:
+            handle.cancel()
+        else:
+            expected.append((time_ns, priority, n))
+    kernel.run_for(1e-6)
+    assert seen == [n for _, _, n in sorted(expected)]
+
+
+def test_a_timer_runs_once_per_arming_and_refuses_a_second_arming():
+    kernel = Kernel()
+    seen = []
+    timer = kernel.timer(lambda: seen.append(kernel.now_ns))
+    timer.arm_at(100)
+    assert timer.armed
+    with pytest.raises(KernelError):
+        timer.arm_at(200)
+    kernel.run_for(1e-6)
+    assert not timer.armed
+    timer.arm_at(1500)
+    kernel.run_for(1e-6)
+    assert seen == [100, 1500]

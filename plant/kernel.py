@@ -4,13 +4,16 @@ Time is an integer count of nanoseconds, so no float drift accumulates over long
 ordered by time, then priority, then the order in which they were scheduled, which makes every
 run with the same seed replay the same order of events.
 
-The queue is a heap of distinct event keys, time and priority packed into one int, and a dict
-from each key to its callbacks in the order they were scheduled. The keys stay below 2**62, the
-machine-word ints compiled code computes with inline: a key that also packed a sequence number
-was a heap-allocated big int, and building, shifting, hashing and comparing those was a fifth
-of a gripper bench's run. Once scheduled, a key travels as the one Python int object (typed
-`object`) that the heap, the dict and the task or handle share: compiled code computes a key
-unboxed, and each boxing of it allocates a new int.
+The queue is a list of the pending events themselves, kept sorted latest first, so the next
+event is popped off the end; a new one is placed by bisection on its key (time and priority
+packed into one int), after every event of its key already queued, which keeps scheduling
+order at one instant. Every queued thing is an `_Event`: a periodic task is its own event and
+re-queues itself, so a tick allocates nothing; a one-shot `call_at` queues its `EventHandle`.
+Compiled, a comparison is a machine-word compare of native fields (the keys stay below 2**62),
+where heapq compared boxed ints through the object protocol, with a dict of buckets to keep
+equal keys in order. An insertion moves the later events along, which costs little for the
+tens of events a bench keeps pending. A cancelled event stays queued, flagged, until it is
+due.
 
 The kernel is single-threaded by design; `lock` serialises access for code that drives it from
 other threads (python-can notifiers, the real-time pacer, bridges).
@@ -19,10 +22,9 @@ other threads (python-can notifiers, the real-time pacer, bridges).
 from __future__ import annotations
 
 import hashlib
-import heapq
 import threading
 from collections.abc import Callable
-from typing import Final, cast
+from typing import Final
 
 import numpy as np
 
@@ -50,41 +52,80 @@ _PRIORITY_BITS: Final = 8
 MAX_PRIORITY: Final = (1 << _PRIORITY_BITS) - 1
 #: the latest instant a key can hold as a machine-word int (2**54 ns: 208 days)
 MAX_TIME_NS: Final = (1 << (62 - _PRIORITY_BITS)) - 1
-#: heapq's functions held as C constants rather than looked up in the module at every event,
-#: typed for the boxed keys the heap holds (ints, which heapq compares as they are)
-_heappush: Final = cast(Callable[[list[object], object], None], heapq.heappush)
-_heappop: Final = cast(Callable[[list[object]], object], heapq.heappop)
 
 
-def _time_of(key: object) -> int:
-    return cast(int, key) >> _PRIORITY_BITS
+class _Event:
+    """A pending (or spent) event in the kernel's queue: what runs, and where it sorts."""
+
+    def __init__(self) -> None:
+        self._key = -1  # time_ns << _PRIORITY_BITS | priority, set when queued
+        self._queued = False
+        self._cancelled = False
+
+    def _run(self) -> None:
+        raise NotImplementedError
 
 
-class EventHandle:
-    """What `call_at` returns: lets the caller cancel a pending event.
+def _insert(queue: list[_Event], event: _Event) -> None:
+    """Put `event` into `queue`, kept latest first: after every event of a later key, before
+    those of its own key (scheduled earlier, so due first) and of earlier keys."""
+    key = event._key
+    low, high = 0, len(queue)
+    while low < high:
+        middle = (low + high) >> 1
+        if queue[middle]._key > key:
+            low = middle + 1
+        else:
+            high = middle
+    queue.insert(low, event)
 
-    The handle is itself the queued callback, so it can never be mistaken for another event
-    scheduled later at the same instant with the same callback.
-    """
 
-    def __init__(self, kernel: Kernel, key: object, callback: Callable[[], None]) -> None:
-        self._kernel = kernel
-        self._key = key
+class EventHandle(_Event):
+    """What `call_at` returns, the queued event itself: lets the caller cancel it."""
+
+    def __init__(self, callback: Callable[[], None]) -> None:
+        super().__init__()
         self._callback = callback
 
-    def __call__(self) -> None:
+    def _run(self) -> None:
         self._callback()
 
     @property
     def time_ns(self) -> int:
-        return _time_of(self._key)
+        return self._key >> _PRIORITY_BITS
 
     @property
     def pending(self) -> bool:
-        return self._kernel.is_pending(self._key, self)
+        return self._queued and not self._cancelled
 
     def cancel(self) -> None:
-        self._kernel.cancel(self._key, self)
+        """A no-op if the event already ran or was cancelled."""
+        self._cancelled = True
+
+
+class Timer(_Event):
+    """A one-shot event armed again after each time it runs: one object for a callback that
+    recurs at irregular instants (the wire's arbitration and end of frame), where `call_at`
+    would build a handle per event."""
+
+    def __init__(self, kernel: Kernel, callback: Callable[[], None], priority: int) -> None:
+        super().__init__()
+        self._kernel = kernel
+        self._callback = callback
+        self._priority = priority
+
+    @property
+    def armed(self) -> bool:
+        return self._queued
+
+    def arm_at(self, time_ns: int) -> None:
+        if self._queued:
+            raise KernelError("timer is already armed")
+        kernel = self._kernel
+        kernel._enqueue(self, kernel._key_of(time_ns, self._priority))
+
+    def _run(self) -> None:
+        self._callback()
 
 
 class Kernel:
@@ -93,9 +134,8 @@ class Kernel:
     def __init__(self, seed: int = 0) -> None:
         self.seed = seed
         self.lock = threading.RLock()
-        self._queue: list[object] = []  # a heap of the distinct keys of pending events
-        #: key -> the callbacks due at it, in scheduling order (pending events only)
-        self._buckets: dict[object, list[Callable[[], None]]] = {}
+        #: pending events (cancelled ones flagged), latest first: the next one is the last
+        self._queue: list[_Event] = []
         self._now_ns = 0
         self._running_thread: int | None = None
         self._stop_requested = False
@@ -116,26 +156,24 @@ class Kernel:
 
     def next_event_ns(self) -> int | None:
         """The time of the earliest pending event, or None if the queue is empty."""
-        queue, buckets = self._queue, self._buckets
-        while queue and not buckets[queue[0]]:
-            del buckets[_heappop(queue)]  # every event at that key was cancelled
-        return _time_of(queue[0]) if queue else None
+        queue = self._queue
+        while queue and queue[-1]._cancelled:
+            queue.pop()._queued = False
+        return queue[-1]._key >> _PRIORITY_BITS if queue else None
 
     # -- scheduling ---------------------------------------------------------------------------
     def call_at(
         self, time_ns: int, callback: Callable[[], None], priority: int = PRIORITY_DEFAULT
     ) -> EventHandle:
-        key: object = self._key_of(time_ns, priority)
-        handle = EventHandle(self, key, callback)
-        self._enqueue(key, handle)
+        handle = EventHandle(callback)
+        self._enqueue(handle, self._key_of(time_ns, priority))
         return handle
 
-    def push(self, time_ns: int, callback: Callable[[], None], priority: int) -> object:
-        """`call_at` without the handle object, for hot paths: returns the event's key, which
-        `cancel` takes with the same callback."""
-        key: object = self._key_of(time_ns, priority)
-        self._enqueue(key, callback)
-        return key
+    def timer(self, callback: Callable[[], None], priority: int = PRIORITY_DEFAULT) -> Timer:
+        """A re-armable one-shot event (`Timer.arm_at`), for hot paths."""
+        if not 0 <= priority <= MAX_PRIORITY:
+            raise KernelError(f"event priority must be in 0..{MAX_PRIORITY}, got {priority}")
+        return Timer(self, callback, priority)
 
     def _key_of(self, time_ns: int, priority: int) -> int:
         if time_ns < self._now_ns:
@@ -146,27 +184,11 @@ class Kernel:
             raise KernelError(f"cannot schedule at {time_ns} ns: the clock ends at {MAX_TIME_NS}")
         return time_ns << _PRIORITY_BITS | priority
 
-    def _enqueue(self, key: object, callback: Callable[[], None]) -> None:
-        bucket = self._buckets.get(key)
-        if bucket is None:
-            self._buckets[key] = [callback]
-            _heappush(self._queue, key)
-        else:
-            bucket.append(callback)
-
-    def is_pending(self, key: object, callback: Callable[[], None]) -> bool:
-        bucket = self._buckets.get(key)
-        return bucket is not None and any(pending is callback for pending in bucket)
-
-    def cancel(self, key: object, callback: Callable[[], None]) -> None:
-        """Drop the pending event `callback` at `key` (a no-op if it already ran or was
-        cancelled); an emptied key leaves the heap when it reaches the top."""
-        bucket = self._buckets.get(key)
-        if bucket is not None:
-            for index, pending in enumerate(bucket):
-                if pending is callback:
-                    del bucket[index]
-                    return
+    def _enqueue(self, event: _Event, key: int) -> None:
+        event._key = key
+        event._queued = True
+        event._cancelled = False
+        _insert(self._queue, event)
 
     def call_later(
         self, delay_s: float, callback: Callable[[], None], priority: int = PRIORITY_DEFAULT
@@ -222,29 +244,21 @@ class Kernel:
             if predicate is not None and predicate():
                 return True
             self._stop_requested = False
-            queue, buckets = self._queue, self._buckets
+            queue = self._queue
             past_end = (end_ns + 1) << _PRIORITY_BITS  # the first key after end_ns
             self._running_thread = threading.get_ident()
             try:
                 while queue:
-                    entry = queue[0]
-                    key = cast(int, entry)
+                    event = queue[-1]
+                    key = event._key
                     if key >= past_end:
                         break
-                    bucket = buckets[entry]
-                    if len(bucket) > 1:
-                        callback = bucket.pop(0)
-                    else:  # the key's last event: it leaves the queue before it runs
-                        _heappop(queue)
-                        del buckets[entry]
-                        if not bucket:  # cancelled
-                            continue
-                        callback = bucket[0]
+                    queue.pop()  # it leaves the queue before it runs
+                    event._queued = False
+                    if event._cancelled:
+                        continue
                     self._now_ns = key >> _PRIORITY_BITS
-                    if isinstance(callback, PeriodicTask):
-                        callback._fire()  # compiled, a direct call: most events are tasks
-                    else:
-                        callback()
+                    event._run()
                     if predicate is not None and predicate():
                         return True
                     if self._stop_requested:
@@ -270,7 +284,7 @@ class Kernel:
         self._stop_requested = True
 
 
-class PeriodicTask:
+class PeriodicTask(_Event):
     """A handler called every period on the virtual clock, optionally drifting and jittering.
 
     Clock drift models a node's oscillator: a +100 ppm crystal ticks 100 ppm fast, so its nominal
@@ -298,6 +312,7 @@ class PeriodicTask:
             raise KernelError(f"task {name!r}: drift of {drift_ppm} ppm is not a clock")
         if not 0 <= priority <= MAX_PRIORITY:
             raise KernelError(f"task {name!r}: priority must be in 0..{MAX_PRIORITY}")
+        super().__init__()
         self.kernel = kernel
         self.handler = handler
         self.name = name
@@ -312,12 +327,11 @@ class PeriodicTask:
         self._jitter_ns = seconds_to_ns(jitter_s)
         self._rng = kernel.rng(f"jitter:{name}") if jitter_s > 0 else None
         self._next_nominal_ns = kernel.now_ns + seconds_to_ns(offset_s)
-        self._key: object = None  # the pending activation's key, None when stopped
         self._schedule(self._next_nominal_ns)
 
     @property
     def running(self) -> bool:
-        return self._key is not None
+        return not self._cancelled
 
     def _schedule(self, when: int) -> None:
         """Queue the activation due at nominal time `when`, plus its jitter (now, if past)."""
@@ -325,14 +339,9 @@ class PeriodicTask:
             when += int(self._rng.integers(0, self._jitter_ns))
         kernel = self.kernel
         now = kernel._now_ns
-        key: object = kernel._key_of(when if when > now else now, self.priority)
-        self._key = key
-        kernel._enqueue(key, self)  # the task is its own queued callback
+        kernel._enqueue(self, kernel._key_of(when if when > now else now, self.priority))
 
-    def __call__(self) -> None:
-        self._fire()
-
-    def _fire(self) -> None:
+    def _run(self) -> None:
         self._next_nominal_ns = when = self._next_nominal_ns + self._period_ns
         self._schedule(when)
         self.ticks += 1
@@ -343,6 +352,4 @@ class PeriodicTask:
         self.handler()
 
     def stop(self) -> None:
-        if self._key is not None:
-            self.kernel.cancel(self._key, self)
-            self._key = None
+        self._cancelled = True

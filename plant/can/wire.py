@@ -108,9 +108,9 @@ class CanWire:
         self._busy_until_ns = 0
         self._intermission_ns = self.bit_time_ns(INTERMISSION_BITS)
         #: the pending arbitration's raw kernel entry (never cancelled, so no handle is needed)
-        self._arbitration: object = None
-        self._arbitrate_callback = self._arbitrate  # one bound method, not one per frame
-        self._end_frame_callback = self._end_frame
+        # one event object each, re-armed, not one per frame
+        self._arbitration = self.kernel.timer(self._arbitrate, PRIORITY_WIRE)
+        self._end_of_frame = self.kernel.timer(self._end_frame, PRIORITY_WIRE)
         #: the frame on the bus until its end of frame: sender, request, start, drop verdict
         self._in_flight: tuple[CanController, TxRequest, int, frozenset[str] | None] | None = None
         self._idle_since_ns = 0
@@ -156,18 +156,14 @@ class CanWire:
     # -- arbitration --------------------------------------------------------------------------
     def notify_pending(self, controller: CanController) -> None:
         """A controller has a frame ready; arbitrate at the next idle instant."""
-        if self._arbitration is None:
+        if not self._arbitration.armed:
             now, busy_until = self.kernel.now_ns, self._busy_until_ns
-            self._arbitrate_at(now if now > busy_until else busy_until)
-
-    def _arbitrate_at(self, when_ns: int) -> None:
-        self._arbitration = self.kernel.push(when_ns, self._arbitrate_callback, PRIORITY_WIRE)
+            self._arbitration.arm_at(now if now > busy_until else busy_until)
 
     def _arbitrate(self) -> None:
-        self._arbitration = None
         now = self.kernel.now_ns
         if now < self._busy_until_ns:  # a frame started since this was scheduled
-            self._arbitrate_at(self._busy_until_ns)
+            self._arbitration.arm_at(self._busy_until_ns)
             return
         sender: CanController | None = None
         best: TxRequest | None = None
@@ -190,12 +186,12 @@ class CanWire:
                 sender, best = controller, request
         if sender is None or best is None:
             if wake_ns is not None:
-                self._arbitrate_at(wake_ns)
+                self._arbitration.arm_at(wake_ns)
             return
         self._count_idle_recovery(now)
         self._transmit(sender, best, now)
         if contenders > 1 or sender.pending > 1 or wake_ns is not None:
-            self._arbitrate_at(self._busy_until_ns)  # the losers try again at the next idle
+            self._arbitration.arm_at(self._busy_until_ns)  # the losers try again at the next idle
 
     def _transmit(self, sender: CanController, request: TxRequest, start_ns: int) -> None:
         request.attempts += 1
@@ -215,7 +211,7 @@ class CanWire:
         eof_ns = self._busy_until_ns - self._intermission_ns
         # one frame occupies the bus at a time: the wire holds it, not a closure per frame
         self._in_flight = (sender, request, start_ns, verdict.drop_for)
-        self.kernel.push(eof_ns, self._end_frame_callback, PRIORITY_WIRE)  # never cancelled
+        self._end_of_frame.arm_at(eof_ns)
 
     # -- completion ---------------------------------------------------------------------------
     def _end_frame(self) -> None:
@@ -306,8 +302,8 @@ class CanWire:
         """
         if sender.counters.state is ErrorState.ERROR_PASSIVE:
             sender.suspend_until_ns = idle_ns + self.bit_time_ns(ERROR_PASSIVE_SUSPEND_BITS)
-        if sender.pending and self._arbitration is None:
-            self._arbitrate_at(idle_ns)  # a retransmission after an error frame
+        if sender.pending and not self._arbitration.armed:
+            self._arbitration.arm_at(idle_ns)  # a retransmission after an error frame
         self._idle_since_ns = idle_ns
         if self._bus_off:
             self._schedule_recovery()
