@@ -19,7 +19,7 @@ any other python-can version goes through the constructor.
 
 from __future__ import annotations
 
-from typing import Protocol
+from typing import Any, Protocol
 
 import can
 
@@ -111,7 +111,10 @@ def data_frame(arbitration_id: int, data: bytes | bytearray) -> Frame:
 def frame_of(msg: can.Message) -> Frame:
     """The frame a python-can Message describes, copied (TypeError for fields of the wrong
     type, as a Message built with `check=False` may hold)."""
-    arbitration_id, dlc = msg.arbitration_id, msg.dlc
+    # read untyped: compiled against python-can's annotations, reading a declared int field
+    # that holds a str would raise mypyc's own TypeError before the check below
+    fields: Any = msg
+    arbitration_id, dlc = fields.arbitration_id, fields.dlc
     if not (isinstance(arbitration_id, int) and isinstance(dlc, int)):
         raise TypeError(f"identifier and DLC must be ints, got {arbitration_id!r}, {dlc!r}")
     remote = bool(msg.is_remote_frame)
