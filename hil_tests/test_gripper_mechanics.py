@@ -26,7 +26,7 @@ def run(plant: GripperPlant, duration_s: float, volts=None, dt_s: float = DT_S) 
     return history
 
 
-@pytest.mark.parametrize("dt_s", [DT_S, DT_S / 2])  # pymunk at every / every 2nd plant step
+@pytest.mark.parametrize("dt_s", [DT_S, DT_S / 2])  # pymunk at every 2nd / 4th plant step
 def test_positive_squeeze_voltage_closes_symmetrically_and_raises_the_pot(config, dt_s):
     plant = GripperPlant(config, None, np.random.default_rng(0))
     g = config.geometry
@@ -65,10 +65,14 @@ def test_currents_advance_every_plant_step_the_mechanism_every_solver_period(con
     assert plant.mechanics.solver_steps == 4
     currents = [t.squeeze_current_a for t in truths]
     assert all(later != earlier for earlier, later in itertools.pairwise(currents))
-    # pymunk stepped at the 2nd, 4th... plant step, not at the one after
+    # pymunk stepped at the 2nd, 4th... plant step, not at the one after; in between, the
+    # motors' shafts (and the sensors on them) turn on at the last solver step's speed
     for moved, held in zip(truths[1:-1:2], truths[2::2], strict=True):
         assert held.opening_width_m == moved.opening_width_m
-        assert held.left_roller_angle_rad == moved.left_roller_angle_rad
+        assert held.left_roller_speed_rad_s == moved.left_roller_speed_rad_s
+        assert held.left_roller_angle_rad == pytest.approx(
+            moved.left_roller_angle_rad + moved.left_roller_speed_rad_s * dt_s, abs=1e-12
+        )
     widths = [t.opening_width_m for t in truths[1::2]]
     assert all(later < earlier for earlier, later in itertools.pairwise(widths))
 
@@ -105,7 +109,8 @@ def test_closing_on_an_object_stops_the_fingers_at_its_width(config, spec, expec
         else:  # 16-gon: rollers meet its facets, i.e. its inscribed disc
             expected = sphere_width_m(config, spec.size_m * math.cos(math.pi / 16), spec.y_m)
     plant = GripperPlant(config, spec, np.random.default_rng(0))
-    history = run(plant, 1.2, (3.0, 0.0, 0.0))
+    # contact at about 1 s; the fingers' impact overlap is pushed out within half a second
+    history = run(plant, 1.5, (3.0, 0.0, 0.0))
     final = history[-1]
     assert final.opening_width_m == pytest.approx(expected, abs=1.5e-3)
     assert abs(final.squeeze_speed_rad_s) < 0.05  # stalled on the object

@@ -173,7 +173,9 @@ class DcMotor:
     def couple(self, voltage_v: float, speed_rad_s: float, dt_s: float) -> tuple[float, float]:
         """One coupled step's motor side in one call: `averaged_torque(...)`, then
         `advance_current(...)` with the same V and w held (the engine steps in between only
-        with the torque, which does not depend on the new current)."""
+        with the torque, which does not depend on the new current), and the angle advanced
+        at w: between two steps of a slower engine the shaft turns on at its last speed, as
+        a sensor on it would see, until the engine sets the mechanical state again."""
         p, s = self.params, self.state
         d = self._cache.get(dt_s) or self._discretisation(dt_s)
         g = d.current_average
@@ -184,6 +186,7 @@ class DcMotor:
         # i1 = i_ss + (i0 - i_ss) exp(-dt R/L),   i_ss = (V - Ke w) / R
         i_ss = (voltage_v - p.back_emf_v_s_rad * speed_rad_s) / r
         s.current_a = i_ss + (i0 - i_ss) * d.current_decay
+        s.angle_rad += speed_rad_s * dt_s
         torque = a - c_e * speed_rad_s
         if abs(torque) > p.peak_torque_nm:
             return math.copysign(p.peak_torque_nm, torque), 0.0

@@ -1,7 +1,7 @@
 """Real-time factor of the full gripper bench, and where the time goes.
 
 Everything runs at its stated rate: the plant at `plant_rate_hz` (its motor currents; pymunk at
-`solver_period_s` of plant/config/gripper.toml, 1 kHz), each drive's fast loop,
+`solver_period_s` of plant/config/gripper.toml, 500 Hz), each drive's fast loop,
 estimator and communication poll at the rates in firmware/drive/config.toml, the supervisor's
 SYNC/control cycle at `sync_hz`, heartbeats and host status; every frame crosses the timed
 wire (arbitration, exact stuffed bit length, delivery through each controller's filters).
