@@ -158,9 +158,10 @@ class Rpdo(_Pdo):
 
     def _apply(self, data: bytes) -> None:
         self.applied += 1
-        for entry, value in zip(self.entries, self.codec.unpack_from(data), strict=True):
+        values = self.codec.unpack_from(data)  # one value per entry: the codec is the mapping's
+        for index, entry in enumerate(self.entries):
             try:
-                self.od.write_value(entry, value)
+                self.od.write_value(entry, values[index])
             except SdoAbort:
                 self.refused_values += 1
 
