@@ -11,7 +11,7 @@ import json
 import signal
 import time
 from collections.abc import Callable, Iterator, Mapping
-from contextlib import ExitStack, contextmanager
+from contextlib import ExitStack, contextmanager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -46,6 +46,8 @@ class RunOptions:
     #: called with the assembled scenario before the clock starts (the CLI's `--bridge`); each
     #: may return a closer, called when the run ends, before the log is closed
     attachments: tuple[Callable[[Scenario], Callable[[], None] | None], ...] = ()
+    #: False where the caller owns the signals or runs off the main thread (a sweep's trials)
+    handle_signals: bool = True
 
 
 ProgressCallback = Callable[[float, float, float], None]  # sim_s, duration_s, wall_s
@@ -94,7 +96,8 @@ def run_scenario(options: RunOptions, progress: ProgressCallback | None = None) 
                 recorder = WireRecorder(scenario.primary_wire, options.log_path)
                 cleanup.callback(recorder.close)  # a full disk shows here at the latest
             wall_start = time.perf_counter()
-            with stop_on_signals(world) as received:
+            signals = stop_on_signals(world) if options.handle_signals else nullcontext({})
+            with signals as received:
                 try:
                     _advance(world, scenario, duration_s, options, progress, wall_start, received)
                 finally:
