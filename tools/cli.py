@@ -3,6 +3,8 @@
     canbench run SCENARIO [--duration S] [--seed N] [--set KEY=VALUE]... [--log FILE]
                  [--summary FILE.json] [--plot FILE.png] [--realtime [RATE]]
                  [--bridge INTERFACE[:CHANNEL]] [--fault SPEC]... [--progress]
+    canbench sweep SCENARIO [--grid K=a,b] [--range K=A:B:N] [--seeds 0-9] --out FILE ...
+    canbench run SCENARIO --from-sweep FILE --trial N [--log FILE] ...
     canbench list
     canbench dbc
     canbench decode LOG [--dbc FILE] [--absolute]
@@ -46,6 +48,12 @@ from canbench.tools.recorder import LogWriteError, WireRecorder
 from canbench.tools.replay import LogReadError, LogReplayer
 from canbench.tools.scenario import ScenarioError
 from canbench.tools.scenarios import load_scenario, scenario_names
+from canbench.tools.sweep.command import (
+    SWEEP_ERRORS,
+    add_from_sweep_options,
+    add_sweep_command,
+    apply_from_sweep,
+)
 
 EXIT_OK = 0
 EXIT_USAGE = 2  # argparse's code for bad usage; used for every error a user can cause
@@ -74,6 +82,7 @@ USER_ERRORS = (
     LogWriteError,
     LogStatsError,
     DbcError,
+    *SWEEP_ERRORS,
 )
 
 
@@ -144,7 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("scenario", metavar="SCENARIO", help="one of: " + ", ".join(scenario_names()))
     run.add_argument("--duration", type=_positive_float, metavar="S", help="virtual seconds")
-    run.add_argument("--seed", type=int, default=0, help="seed of every random source (0)")
+    run.add_argument("--seed", type=int, help="seed of every random source (0)")
     run.add_argument(
         "--set", dest="params", type=key_value, action="append", default=[],
         metavar="KEY=VALUE", help="scenario parameter (repeatable; see `canbench list`)",
@@ -161,6 +170,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--progress", action=argparse.BooleanOptionalAction, default=None,
         help="progress line on stderr (default: only when stderr is a terminal)",
     )  # fmt: skip
+    add_from_sweep_options(run)
     run.set_defaults(handler=cmd_run)
 
     listing = commands.add_parser("list", help="scenarios and their parameters")
@@ -206,6 +216,7 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("--log", dest="record", type=Path, metavar="FILE", help="re-record")
     _realtime_options(replay)
     replay.set_defaults(handler=cmd_replay)
+    add_sweep_command(commands, key_value)
     return parser
 
 
@@ -234,6 +245,7 @@ def cmd_run(args: argparse.Namespace, out: TextIO) -> int:
     from canbench.tools.runner import RunOptions, run_scenario
 
     load_scenario(args.scenario)  # unknown names fail before anything opens
+    apply_from_sweep(args)
     _check_output(args.log, "log", log=True)
     _check_output(args.summary, "summary")
     _check_output(args.plot, "plot")
@@ -248,7 +260,7 @@ def cmd_run(args: argparse.Namespace, out: TextIO) -> int:
     options = RunOptions(
         scenario=args.scenario,
         duration_s=args.duration,
-        seed=args.seed,
+        seed=0 if args.seed is None else args.seed,
         params=params,
         log_path=args.log,
         summary_path=args.summary,
