@@ -14,7 +14,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import math
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any, TextIO
@@ -189,7 +188,3 @@ def trial_row(path: Path, trial: int) -> dict[str, Any]:
         if int(row["trial"]) == trial:
             return row
     raise JournalError(f"{path} has no trial {trial}")
-
-
-def is_missing(value: Any) -> bool:
-    return value is None or (isinstance(value, float) and math.isnan(value))

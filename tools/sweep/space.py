@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -241,12 +240,3 @@ def parse_seeds(text: str) -> tuple[int, ...]:
     if len(set(seeds)) != len(seeds):
         raise SpaceError(f"seeds: {text!r} names a seed twice")
     return tuple(seeds)
-
-
-def format_seeds(seeds: Sequence[int]) -> str:
-    """The inverse of parse_seeds, runs of consecutive seeds as FIRST-LAST."""
-    parts: list[str] = []
-    for _, run in itertools.groupby(enumerate(seeds), key=lambda item: item[1] - item[0]):
-        values = [seed for _, seed in run]
-        parts.append(str(values[0]) if len(values) == 1 else f"{values[0]}-{values[-1]}")
-    return ",".join(parts)
