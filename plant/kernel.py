@@ -18,6 +18,7 @@ due.
 The kernel is single-threaded by design; `lock` serialises access for code that drives it from
 other threads (python-can notifiers, the real-time pacer, bridges).
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
 """A simulated world: one kernel (the single virtual clock) and the named wires that share it."""
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

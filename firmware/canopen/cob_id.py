@@ -4,6 +4,7 @@ A function code base plus the node id gives a node's COB-ID (`TPDO1_BASE + node_
 SYNC are broadcast and carry no node id. `EMCY_BASE` equals `SYNC` by design of CiA 301: the
 SYNC frame is the EMCY "of node 0".
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 
@@ -25,8 +26,8 @@ SDO_TX_BASE: Final = 0x580  # server -> client (the node answers here)
 SDO_RX_BASE: Final = 0x600  # client -> server (the node listens here)
 HEARTBEAT_BASE: Final = 0x700
 
-TPDO_BASES = (TPDO1_BASE, TPDO2_BASE, TPDO3_BASE, TPDO4_BASE)
-RPDO_BASES = (RPDO1_BASE, RPDO2_BASE, RPDO3_BASE, RPDO4_BASE)
+TPDO_BASES: Final = (TPDO1_BASE, TPDO2_BASE, TPDO3_BASE, TPDO4_BASE)
+RPDO_BASES: Final = (RPDO1_BASE, RPDO2_BASE, RPDO3_BASE, RPDO4_BASE)
 
 NODE_ID_MIN: Final = 1
 NODE_ID_MAX: Final = 127

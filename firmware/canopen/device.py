@@ -11,6 +11,7 @@ What each NMT state lets through (CiA 301 table 85):
     STOPPED          NMT and heartbeat only                   (SDO, SYNC, PDO refused, no EMCY)
 Frames refused by rule or malformed are counted in `rejected_frames`; none raises.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 
@@ -36,9 +37,9 @@ CONSUMER_HEARTBEAT_TIME: Final = 0x1016
 PRODUCER_HEARTBEAT_TIME: Final = 0x1017
 IDENTITY: Final = 0x1018
 ERROR_CODE_402: Final = 0x603F
-COMMUNICATION_AREA = (0x1000, 0x1FFF)
+COMMUNICATION_AREA: Final = (0x1000, 0x1FFF)
 SYNC_MAX_LENGTH: Final = 1  # SYNC carries no data or a 1-byte counter
-BOOT_UP = bytes([NmtState.INITIALISING])
+BOOT_UP: Final = bytes([NmtState.INITIALISING])
 EMCY_PDO_LENGTH: Final = 0x8210  # PDO not processed due to length error
 EMCY_REGISTER_COMMUNICATION: Final = 0x10
 STANDARD_MASK: Final = 0x7FF

@@ -11,6 +11,7 @@ The producer keeps the set of active errors; the error register is the OR of the
 bits plus bit 0 (generic) while any error is active. When the last error goes, it sends the
 "error reset / no error" EMCY 0x0000. No EMCY leaves in NMT STOPPED (CiA 301): those are counted.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ import struct
 from collections.abc import Callable
 from typing import Final
 
-EMCY_FRAME = struct.Struct("<HBBhH")
+EMCY_FRAME: Final = struct.Struct("<HBBhH")
 NO_ERROR: Final = 0x0000
 ERROR_REGISTER_GENERIC: Final = 0x01
 ERROR_REGISTER_CURRENT: Final = 0x02

@@ -8,6 +8,7 @@ Consumer rule (CiA 301): monitoring of a node starts with the first heartbeat re
 when no heartbeat arrived for longer than the consumer time, a heartbeat event is raised once;
 the next heartbeat from that node re-arms the watch.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

@@ -8,6 +8,7 @@ An NMT frame is two bytes: command specifier, node id (0 = every node). Reset no
 communication go through INITIALISING again and end with a fresh boot-up message; what a reset
 does to the application is the device's business, so they are handed to callbacks.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 
@@ -36,7 +37,7 @@ class NmtCommand(enum.IntEnum):
 NMT_FRAME_LENGTH: Final = 2
 NMT_ALL_NODES: Final = 0
 
-_NEXT_STATE = {
+_NEXT_STATE: Final = {
     NmtCommand.START: NmtState.OPERATIONAL,
     NmtCommand.STOP: NmtState.STOPPED,
     NmtCommand.ENTER_PRE_OPERATIONAL: NmtState.PRE_OPERATIONAL,

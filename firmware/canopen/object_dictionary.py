@@ -11,6 +11,7 @@ this node); the values live in `Entry.value`. Two kinds of access:
 The application never looks entries up in its fast loop: it caches what it needs from the hooks
 and publishes its values with `set` when a TPDO is due.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 
@@ -27,7 +28,7 @@ from canbench.firmware.canopen import sdo_abort
 from canbench.firmware.canopen.sdo_abort import SdoAbort
 
 #: data type -> (struct code, size in bytes, natural low, natural high) for the numeric types
-NUMERIC_TYPES: dict[int, tuple[str, int, float, float]] = {
+NUMERIC_TYPES: Final[dict[int, tuple[str, int, float, float]]] = {
     dt.BOOLEAN: ("?", 1, 0, 1),
     dt.INTEGER8: ("b", 1, -(2**7), 2**7 - 1),
     dt.INTEGER16: ("h", 2, -(2**15), 2**15 - 1),
@@ -37,8 +38,8 @@ NUMERIC_TYPES: dict[int, tuple[str, int, float, float]] = {
     dt.UNSIGNED32: ("I", 4, 0, 2**32 - 1),
     dt.REAL32: ("f", 4, float("-inf"), float("inf")),
 }
-READABLE = frozenset({"ro", "rw", "rwr", "rww", "const"})
-WRITABLE = frozenset({"rw", "wo", "rwr", "rww"})
+READABLE: Final = frozenset({"ro", "rw", "rwr", "rww", "const"})
+WRITABLE: Final = frozenset({"rw", "wo", "rwr", "rww"})
 
 WriteHook = Callable[[int | float], None]
 

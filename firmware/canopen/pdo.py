@@ -15,6 +15,7 @@ An RPDO shorter than its mapping is not processed (CiA 301: EMCY 0x8210, raised 
 extra bytes are ignored. A mapped value the application's write hook refuses is dropped and
 counted (`refused_values`), the others of the frame are still applied.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 
@@ -38,7 +39,7 @@ COB_ID_EXTENDED: Final = 1 << 29
 COB_ID_MASK_11BIT: Final = 0x7FF
 SYNC_TYPE_MIN: Final = 1
 SYNC_TYPE_MAX: Final = 240
-ASYNC_TYPES = (254, 255)
+ASYNC_TYPES: Final = (254, 255)
 MAP_INDEX_SHIFT: Final = 16
 MAP_SUB_SHIFT: Final = 8
 MAP_BYTE_MASK: Final = 0xFF

@@ -3,6 +3,7 @@
 The object dictionary raises `SdoAbort` when an access breaks a rule; the SDO server turns it
 into the abort frame. Nothing else leaves the server: a bad request is answered, never raised.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ GENERAL_ERROR: Final = 0x08000000
 CANNOT_TRANSFER: Final = 0x08000020
 CANNOT_TRANSFER_DEVICE_STATE: Final = 0x08000022
 
-ABORT_NAMES: dict[int, str] = {
+ABORT_NAMES: Final[dict[int, str]] = {
     SDO_PROTOCOL_TIMED_OUT: "SDO protocol timed out",
     COMMAND_SPECIFIER_NOT_VALID: "client/server command specifier not valid or unknown",
     UNSUPPORTED_ACCESS: "unsupported access to an object",

@@ -10,6 +10,7 @@ Every request gets exactly one answer: the confirmation, or an abort frame with 
 code (named in `sdo_abort`). Segmented and block transfers are not implemented: their requests
 are answered with "unsupported access" (segmented initiate) or "command specifier not valid".
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 
@@ -40,8 +41,8 @@ FLAG_SIZE_INDICATED: Final = 0x01
 UNUSED_SHIFT: Final = 2
 UNUSED_MASK: Final = 0x3
 
-_HEADER = struct.Struct("<BHB")
-_ABORT = struct.Struct("<BHBI")
+_HEADER: Final = struct.Struct("<BHB")
+_ABORT: Final = struct.Struct("<BHBI")
 
 
 class SdoServer:

@@ -1,4 +1,5 @@
 """The firmware's parameters: config.toml beside this file, loaded into frozen dataclasses."""
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

@@ -3,12 +3,14 @@
 Each stage keeps its own explicit state and is stepped once per loop period by the module app
 in a fixed order: sample sensors, check them, estimate, control, drive (ODrive's order).
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import Final
 
 from canbench.firmware.ckbot.config import ServoParams, WheelParams
 from canbench.firmware.ckbot.protocol import ErrorFlag
@@ -94,7 +96,7 @@ class DriveDemand:
     torque_limited: bool = False
 
 
-SLACK = DriveDemand(0.0, False)
+SLACK: Final = DriveDemand(0.0, False)
 
 
 class PositionLoop:

@@ -15,6 +15,7 @@ Frames (also in firmware/canbench.dbc):
     0x051 SteeringState   u int16 centidegrees, h - h0 int16 in 10 um, flags u8
                           (bit 0 steering on, bit 1 sample fresh, bit 2 at the limit)
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 
@@ -30,8 +31,8 @@ from canbench.firmware.runtime.mcu import Mcu
 
 MOCAP_ID: Final = 0x050
 STEERING_STATE_ID: Final = 0x051
-MOCAP = struct.Struct("<iBB")
-STEERING_STATE = struct.Struct("<hhB")
+MOCAP: Final = struct.Struct("<iBB")
+STEERING_STATE: Final = struct.Struct("<hhB")
 MOCAP_TRACKED: Final = 0x01
 STATE_STEERING_ON: Final = 0x01
 STATE_FRESH: Final = 0x02

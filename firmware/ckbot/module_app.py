@@ -10,6 +10,7 @@ check, estimate, control, drive), the heartbeat (object 0x1017, 1 s) and the opt
 message (object 0x1802:05). See `protocol.py` for the frames and `_build_dictionary` for the
 objects.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 
@@ -71,7 +72,7 @@ from canbench.firmware.runtime.hal.can import Frame, data_frame
 from canbench.firmware.runtime.mcu import Mcu
 from canbench.firmware.runtime.task import FirmwareTask
 
-RAD_S_PER_SPEED_UNIT = 2.0 * math.pi / 60.0 / SPEED_UNITS_PER_RPM
+RAD_S_PER_SPEED_UNIT: Final = 2.0 * math.pi / 60.0 / SPEED_UNITS_PER_RPM
 INT16_MAX: Final = 0x7FFF
 HEARTBEAT_MIN_MS: Final = 50
 STATUS_MIN_MS: Final = 5

@@ -4,13 +4,14 @@ Each entry is data: index, subindex, struct format, access, range, and the gette
 connect it to the module's state. `SdoServer.on_request` turns one request frame's payload into
 the response payload, always: a reply, or an abort with the CiA 301 code. Nothing raises.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Final
 
 from canbench.firmware.ckbot.protocol import (
     SDO,
@@ -63,11 +64,11 @@ class OdEntry:
         return None
 
 
-U8 = struct.Struct("<B")
-I16 = struct.Struct("<h")
-U16 = struct.Struct("<H")
-U32 = struct.Struct("<I")
-STRING4 = struct.Struct("<4s")
+U8: Final = struct.Struct("<B")
+I16: Final = struct.Struct("<h")
+U16: Final = struct.Struct("<H")
+U32: Final = struct.Struct("<I")
+STRING4: Final = struct.Struct("<4s")
 
 
 class ObjectDictionary:

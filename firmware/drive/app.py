@@ -19,6 +19,7 @@ the demand at the torque slope 0x6087. The fast loop touches no dictionary entry
 writes land in cached fields through write hooks, and the values TPDOs carry are published at
 each SYNC (and continuously while not OPERATIONAL, so SDO reads are fresh).
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 
@@ -82,7 +83,7 @@ TORQUE_SLOPE: Final = 0x6087
 
 MODE_PROFILE_TORQUE: Final = 4
 MODE_CYCLIC_SYNC_TORQUE: Final = 10
-SUPPORTED_MODES = (MODE_PROFILE_TORQUE, MODE_CYCLIC_SYNC_TORQUE)
+SUPPORTED_MODES: Final = (MODE_PROFILE_TORQUE, MODE_CYCLIC_SYNC_TORQUE)
 PERMILLE: Final = 1000.0
 MILLI: Final = 1000.0
 POT_POSITION_UNITS_PER_RAD: Final = 1.0e4  # squeeze position 0x6064 in 1e-4 rad

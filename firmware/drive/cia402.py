@@ -14,11 +14,13 @@ Quick stop option code 2: in QUICK STOP ACTIVE the torque ramps to zero, then th
 to SWITCH ON DISABLED by itself (transition 12). Fault reaction: the torque ramps to zero (or is
 cut at once when the current measurement itself failed), then FAULT with the bridge off.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 
 import enum
 from collections.abc import Callable
+from typing import Final
 
 
 class State(enum.Enum):
@@ -32,22 +34,24 @@ class State(enum.Enum):
     FAULT = 0x0008
 
 
-CW_SWITCH_ON = 0x0001
-CW_ENABLE_VOLTAGE = 0x0002
-CW_QUICK_STOP = 0x0004
-CW_ENABLE_OPERATION = 0x0008
-CW_FAULT_RESET = 0x0080
-CW_COMMAND_MASK = 0x000F
+CW_SWITCH_ON: Final = 0x0001
+CW_ENABLE_VOLTAGE: Final = 0x0002
+CW_QUICK_STOP: Final = 0x0004
+CW_ENABLE_OPERATION: Final = 0x0008
+CW_FAULT_RESET: Final = 0x0080
+CW_COMMAND_MASK: Final = 0x000F
 
-SW_VOLTAGE_ENABLED = 0x0010
-SW_WARNING = 0x0080
-SW_REMOTE = 0x0200
-SW_TARGET_REACHED = 0x0400
-SW_INTERNAL_LIMIT = 0x0800
-SW_CST_FOLLOWS = 0x1000
+SW_VOLTAGE_ENABLED: Final = 0x0010
+SW_WARNING: Final = 0x0080
+SW_REMOTE: Final = 0x0200
+SW_TARGET_REACHED: Final = 0x0400
+SW_INTERNAL_LIMIT: Final = 0x0800
+SW_CST_FOLLOWS: Final = 0x1000
 
 #: states in which the bridge drives the motor (current loop active)
-POWERED = frozenset({State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE, State.FAULT_REACTION_ACTIVE})
+POWERED: Final = frozenset(
+    {State.OPERATION_ENABLED, State.QUICK_STOP_ACTIVE, State.FAULT_REACTION_ACTIVE}
+)
 
 
 def _statusword_base(state: State) -> int:

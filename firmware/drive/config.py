@@ -1,4 +1,5 @@
 """The drive's parameters: `config.toml` [common] plus one instance table, as a frozen dataclass."""
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 
@@ -10,9 +11,9 @@ from pathlib import Path
 from typing import Final
 
 CONFIG_TOML: Final = "config.toml"
-INSTANCES = ("squeeze", "left", "right")
-POSITION_SENSORS = ("pot", "encoder")
-KALMAN_GAINS = ("steady", "full")
+INSTANCES: Final = ("squeeze", "left", "right")
+POSITION_SENSORS: Final = ("pot", "encoder")
+KALMAN_GAINS: Final = ("steady", "full")
 
 
 class DriveConfigError(ValueError):

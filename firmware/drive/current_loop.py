@@ -14,6 +14,7 @@ the new reference: the feedforward already does the transient, so the PI only le
 model gets wrong (a resistance or back-EMF mismatch). In steady state e = (1 - a)(i_ref - i),
 so the integral still drives the current onto the reference. Torque follows as tau = Kt i.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

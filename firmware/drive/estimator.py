@@ -12,6 +12,7 @@ gain at boot and then applies that gain with plain floats (about 1 us per step i
 40 us for `predict()` + `update()`); `"full"` calls the filterpy filter every step. A missing
 measurement (pot out of its valid band) runs the prediction only.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

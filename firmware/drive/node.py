@@ -8,6 +8,7 @@ volts (positive closes / turns inward in the plant's convention), `current_sense
 the current-sense amplifier's output voltage, `pot_v()` the pot wiper voltage (squeeze drive),
 `encoder_edges()` the encoder's signed x4 edge index (roller drives).
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

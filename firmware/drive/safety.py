@@ -22,6 +22,7 @@
 
 Each fault has its EMCY code, error-register bit, source byte and a bit in 0x2000 sub 2.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

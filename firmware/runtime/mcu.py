@@ -6,6 +6,7 @@ keeps its state in its own fields. A reset throws the application away, returns 
 its reset state, takes the node off the bus, and boots a fresh application after `boot_time_s`:
 RAM does not survive a reset, and nothing in the simulation pretends it does.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

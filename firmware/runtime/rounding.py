@@ -6,6 +6,7 @@ about 16 000 times per simulated second of the gripper bench. `x - floor(x)` is 
 every finite double, so this agrees with `round` everywhere, NaN and infinities included
 (they raise as `round` does); hil_tests/test_rounding.py checks it.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

@@ -6,6 +6,7 @@ the budget counts as a budget overrun; while a task is still "running" (its cost
 the next activation) further activations are skipped and counted as missed, as a timer interrupt
 that finds its handler still busy would.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
 """An independent watchdog: resets its MCU unless kicked at least once per timeout."""
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

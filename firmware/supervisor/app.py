@@ -15,6 +15,7 @@ makes the supervisor release the grasp at once: all torques to zero and every dr
 "disable voltage" (torque off, the backdrivable motors let go), phase FAULT with the reason and
 the node on GripperStatus. RESET_FAULT from the host clears it once every drive is back.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 
@@ -38,8 +39,8 @@ from canbench.firmware.supervisor.host_interface import (
 )
 
 EMCY_NO_ERROR: Final = 0x0000
-GRASP_TYPE_CODES = {None: 0, GraspType.SQUEEZING: 1, GraspType.ACQUISITIVE: 2}
-_FAULT_REASONS = {"lost": Reason.HEARTBEAT_LOST, "reset": Reason.HEARTBEAT_LOST}
+GRASP_TYPE_CODES: Final = {None: 0, GraspType.SQUEEZING: 1, GraspType.ACQUISITIVE: 2}
+_FAULT_REASONS: Final = {"lost": Reason.HEARTBEAT_LOST, "reset": Reason.HEARTBEAT_LOST}
 
 
 class SupervisorApp:

@@ -19,6 +19,7 @@ What it does, in the order a drive sees it:
 It never raises on bad input: a frame of the wrong length or an unknown SDO answer is counted
 in `rejected_frames` and dropped.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 
@@ -74,7 +75,7 @@ class Cia402State(Enum):
 
 
 #: (mask, value) -> state, CiA 402 table of statusword bits
-_STATUS_PATTERNS = (
+_STATUS_PATTERNS: Final = (
     (STATUS_MASK_SHORT, 0x0000, Cia402State.NOT_READY),
     (STATUS_MASK_SHORT, 0x0040, Cia402State.SWITCH_ON_DISABLED),
     (STATUS_MASK_LONG, 0x0021, Cia402State.READY_TO_SWITCH_ON),
@@ -121,18 +122,18 @@ _TOWARD_ENABLED_OF_BITS: Final = tuple(
 )
 
 # -- frame layouts (drive EDS / DBC) ------------------------------------------------------------
-RPDO1 = struct.Struct("<Hh")  # controlword 0x6040, target torque 0x6071 (per mille)
-TPDO1 = struct.Struct("<Hhi")  # statusword 0x6041, torque actual 0x6077, position 0x6064
-TPDO2 = struct.Struct("<ih")  # velocity actual 0x606C, current actual 0x6078
-EMCY = struct.Struct("<HB5s")  # error code, error register 0x1001, manufacturer bytes
-NMT_FRAME = struct.Struct("<BB")
+RPDO1: Final = struct.Struct("<Hh")  # controlword 0x6040, target torque 0x6071 (per mille)
+TPDO1: Final = struct.Struct("<Hhi")  # statusword 0x6041, torque actual 0x6077, position 0x6064
+TPDO2: Final = struct.Struct("<ih")  # velocity actual 0x606C, current actual 0x6078
+EMCY: Final = struct.Struct("<HB5s")  # error code, error register 0x1001, manufacturer bytes
+NMT_FRAME: Final = struct.Struct("<BB")
 HEARTBEAT_LENGTH: Final = 1
 PERMILLE: Final = 1000
 
 # -- expedited SDO client (CiA 301 7.2.4) -------------------------------------------------------
 SDO_LENGTH: Final = 8
-SDO_HEADER = struct.Struct("<BHB")
-CCS_DOWNLOAD_EXPEDITED = {1: 0x2F, 2: 0x2B, 4: 0x23}  # ccs 1, e = 1, s = 1, n = 4 - size
+SDO_HEADER: Final = struct.Struct("<BHB")
+CCS_DOWNLOAD_EXPEDITED: Final = {1: 0x2F, 2: 0x2B, 4: 0x23}  # ccs 1, e = 1, s = 1, n = 4 - size
 CCS_UPLOAD: Final = 0x40
 SCS_DOWNLOAD_RESPONSE: Final = 0x60
 SCS_UPLOAD_EXPEDITED_MASK: Final = 0xE3
@@ -469,7 +470,7 @@ class CanopenMaster:
         self.send(data_frame(NMT, NMT_FRAME.pack(command, node)))
 
 
-_HANDLERS = {
+_HANDLERS: Final = {
     HEARTBEAT_BASE: CanopenMaster._on_heartbeat,
     TPDO1_BASE: CanopenMaster._on_tpdo1,
     TPDO2_BASE: CanopenMaster._on_tpdo2,

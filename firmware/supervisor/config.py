@@ -1,4 +1,5 @@
 """Parameters of the grasp supervisor, loaded from `config.toml` beside this file."""
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

@@ -23,11 +23,13 @@ the one being forced outward, or the one lagging), counter-clockwise -> raise ta
 Where the paper's text is silent (acquisitive grasp while the gripper closes) the cells are
 marked "assumed" and follow the paper's other acquisitive rules; `SOURCE` says which is which.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import Enum
+from typing import Final
 
 from canbench.firmware.supervisor.motion import GripperMotion, RollerMotion
 
@@ -64,7 +66,7 @@ CHG, FIRM, NO = Action.CHANGE, Action.SUPPORT_AND_STOP, Action.IMPOSSIBLE
 P, R, X = "paper", "paper (reading)", "assumed"
 
 #: roller-motion column letters: (left, right) -> letter
-COLUMNS: dict[tuple[RollerMotion, RollerMotion], str] = {
+COLUMNS: Final[dict[tuple[RollerMotion, RollerMotion], str]] = {
     (IN, IN): "a",
     (IN, STILL): "b",
     (STILL, IN): "c",
@@ -75,11 +77,11 @@ COLUMNS: dict[tuple[RollerMotion, RollerMotion], str] = {
     (OUT, STILL): "h",
     (STILL, OUT): "i",
 }
-ROWS = {CLOSES: 1, OPENS: 2, HALTS: 3}
+ROWS: Final = {CLOSES: 1, OPENS: 2, HALTS: 3}
 
 # fmt: off
 #: (grasp, gripper, left, right,   action, d_s, d_l, d_r, source)   why
-_ROWS: tuple[tuple, ...] = (
+_ROWS: Final[tuple[tuple, ...]] = (
     # -- squeezing grasp, gripper closes: raise tau_s; inward rollers also lower their torque;
     #    both rollers turning the same absolute way is slip, excluded by the paper
     (S, CLOSES, IN, IN,          CHG, +1, -1, -1, P),
@@ -163,8 +165,8 @@ def _build(rows: tuple[tuple, ...]) -> dict[StateKey, Cell]:
 
 
 #: The figure-3 table: every (grasp, gripper, left, right) state has exactly one cell.
-DECISION_TABLE: dict[StateKey, Cell] = _build(_ROWS)
-CELLS_BY_NAME: dict[str, Cell] = {cell.name: cell for cell in DECISION_TABLE.values()}
+DECISION_TABLE: Final[dict[StateKey, Cell]] = _build(_ROWS)
+CELLS_BY_NAME: Final[dict[str, Cell]] = {cell.name: cell for cell in DECISION_TABLE.values()}
 
 
 def decide(

@@ -24,11 +24,13 @@ Phases:
 - RELEASING: rollers off, the squeeze opens the hand to full width, then IDLE.
 - FAILED / FAULT: torques zero with a reason (no object, timeout, a drive lost...).
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import Enum, IntEnum
+from typing import Final
 
 from canbench.firmware.supervisor.config import GraspParams, MechanicsParams, MotionParams
 from canbench.firmware.supervisor.decision_table import Action, Cell, GraspType, decide
@@ -78,7 +80,7 @@ class Torques:
     right_nm: float = 0.0
 
 
-ZERO = Torques()
+ZERO: Final = Torques()
 
 
 class GraspAlgorithm:
@@ -412,7 +414,7 @@ def _clamp(value: float, low: float, high: float) -> float:
     return min(max(value, low), high)
 
 
-_PHASE_STEPS = {
+_PHASE_STEPS: Final = {
     Phase.APPROACH: GraspAlgorithm._approach,
     Phase.SQUEEZING: GraspAlgorithm._iterate,
     Phase.ACQUISITIVE: GraspAlgorithm._iterate,

@@ -13,11 +13,13 @@ it: a direction is entered when |v| rises above `enter` and left (back to "still
 falls below `exit` < `enter`. No sample for longer than a window (a drive that stopped sending)
 makes the direction unknown (None) instead of stale.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 
 from collections import deque
 from enum import Enum
+from typing import Final
 
 from canbench.firmware.supervisor.config import MotionParams
 
@@ -96,8 +98,8 @@ class DirectionDetector:
         return self._last_s is not None and now_s - self._last_s <= max_age_s
 
 
-_GRIPPER_WORDS = {1: GripperMotion.CLOSES, -1: GripperMotion.OPENS, 0: GripperMotion.HALTS}
-_ROLLER_WORDS = {1: RollerMotion.INWARD, -1: RollerMotion.OUTWARD, 0: RollerMotion.STILL}
+_GRIPPER_WORDS: Final = {1: GripperMotion.CLOSES, -1: GripperMotion.OPENS, 0: GripperMotion.HALTS}
+_ROLLER_WORDS: Final = {1: RollerMotion.INWARD, -1: RollerMotion.OUTWARD, 0: RollerMotion.STILL}
 
 
 class MotionObserver:

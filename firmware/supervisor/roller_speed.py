@@ -1,4 +1,5 @@
 """The roller speed limit of the grasp supervisor: free rollers turn slowly, as the paper asks."""
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

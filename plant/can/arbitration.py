@@ -6,6 +6,7 @@ lower identifiers win, a standard frame beats an extended one with the same base
 a data frame beats a remote frame with the same identifier. Two nodes offering the same key is a
 configuration error on a real bus; here the node attached first goes first, deterministically.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

@@ -28,6 +28,7 @@ Modelling choices:
   point; at bit granularity the BRS bit is counted at the nominal rate and everything from
   ESI through the CRC delimiter at the data rate.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 
@@ -84,13 +85,13 @@ _FD_CRC21_FIXED_STUFF: Final = 7
 _FD_SFF_PREFIX_BITS: Final = 17
 _FD_EFF_PREFIX_BITS: Final = 36
 
-FD_LENGTHS = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
-_FD_DLC_OF_LENGTH = {n: code for code, n in enumerate(FD_LENGTHS)}
+FD_LENGTHS: Final = (0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64)
+_FD_DLC_OF_LENGTH: Final = {n: code for code, n in enumerate(FD_LENGTHS)}
 
 MAX_STANDARD_ID: Final = 0x7FF
 MAX_EXTENDED_ID: Final = 0x1FFF_FFFF
 
-_GRAY3 = (0b000, 0b001, 0b011, 0b010, 0b110, 0b111, 0b101, 0b100)
+_GRAY3: Final = (0b000, 0b001, 0b011, 0b010, 0b110, 0b111, 0b101, 0b100)
 
 
 class FrameError(ValueError):
@@ -155,7 +156,7 @@ _STUFF_TABLE_7: Final = _build_stuff_table(7)
 _CRC15_TABLE: Final = crc_table(CRC15_POLY, CRC15_BITS)
 
 
-_FRAME_BITS_VALUES: dict[tuple[int, int, int, int], FrameBits] = {}
+_FRAME_BITS_VALUES: Final[dict[tuple[int, int, int, int], FrameBits]] = {}
 
 
 def _frame_bits_value(nominal: int, data_phase: int, stuff: int, fixed: int) -> FrameBits:
@@ -310,7 +311,7 @@ def _frame_bits(
 
 #: (id << 4 | data length) -> (CRC register, stuffing state, stuff bits) after SOF..DLC of a
 #: classic data frame with an 11-bit id (at most 2048 x 9 entries)
-_BASE_HEADERS: dict[int, tuple[int, int, int]] = {}
+_BASE_HEADERS: Final[dict[int, tuple[int, int, int]]] = {}
 
 
 def classic_frame_bits(arbitration_id: int, data: bytes) -> FrameBits:

@@ -6,6 +6,7 @@ controller offers the mailbox frame with the highest priority (lowest identifier
 most controllers do by default) or the oldest one (`mailbox_order="fifo"`). Received frames pass
 the acceptance filters (SocketCAN `can_id`/`can_mask` semantics) before any handler sees them.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 
@@ -30,7 +31,7 @@ if TYPE_CHECKING:
     from canbench.plant.can.wire import CanWire
 
 CAN_EFF_MASK: Final = 0x1FFFFFFF
-MAILBOX_ORDERS = ("id", "fifo")
+MAILBOX_ORDERS: Final = ("id", "fifo")
 
 
 class TxRequest:

@@ -7,6 +7,7 @@ integer is left-padded with zeros to whole bytes. A non-zero initial register I 
 equals xoring I into the first w message bits (result = (I x^n + M x^w) mod G), which keeps
 the same padding trick.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

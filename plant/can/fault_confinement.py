@@ -9,6 +9,7 @@ a transmitter that detects an error adds 8 to TEC; a receiver adds 1 to REC; a s
 transmission takes 1 from TEC; a successful reception takes 1 from REC, or sets it to 127 when it
 was above 127.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

@@ -9,6 +9,7 @@
 Selectors pick frames by identifier, sender, a virtual-time window and a probability; every
 random choice comes from the wire's seeded stream, so a fault run replays exactly.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 
@@ -82,7 +83,7 @@ class Verdict:
     drop_for: frozenset[str] | None = None
 
 
-_CLEAN = Verdict()
+_CLEAN: Final = Verdict()
 
 
 class WireFaults:

@@ -16,14 +16,15 @@ frame; when python-can's Message has exactly the slots below, `as_message` fills
 directly, with the values its constructor would set (hil_tests/test_message.py compares them);
 any other python-can version goes through the constructor.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 
-from typing import Any, Protocol
+from typing import Any, Final, Protocol
 
 import can
 
-MESSAGE_FIELDS = frozenset(
+MESSAGE_FIELDS: Final = frozenset(
     (
         "timestamp",
         "arbitration_id",
@@ -39,7 +40,9 @@ MESSAGE_FIELDS = frozenset(
         "error_state_indicator",
     )
 )
-FILL_DIRECTLY = set(getattr(can.Message, "__slots__", ())) - {"__weakref__"} == MESSAGE_FIELDS
+FILL_DIRECTLY: Final = (
+    set(getattr(can.Message, "__slots__", ())) - {"__weakref__"} == MESSAGE_FIELDS
+)
 _new_message = object.__new__
 
 

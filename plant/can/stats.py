@@ -5,6 +5,7 @@ included) over the last `window_s` of virtual time; its peak is the largest valu
 frame end. Latency is per identifier, from the moment the frame was queued in its sender's
 mailbox to its end of frame.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

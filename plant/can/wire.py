@@ -11,6 +11,7 @@ A corrupted frame ends early in an error frame, raises the error counters, and s
 for automatic retransmission. Frames queued at the same instant arbitrate together, because an
 arbitration is always scheduled as an event rather than run inside `send`.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

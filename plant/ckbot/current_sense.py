@@ -1,4 +1,5 @@
 """Motor current sense: a bidirectional shunt amplifier read by the module's ADC."""
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

@@ -33,13 +33,14 @@ The grasp is lost when h leaves [h_min, h_max]; from then on h and gamma are fro
 Not modelled: the object's drag on the wheels, lateral effector motion from the base's yaw rate
 and from the arm's own rotation rate, tipping.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 
@@ -150,7 +151,7 @@ class EdgeRollParams:
     path: PathParams
 
 
-_SECTIONS = {
+_SECTIONS: Final = {
     "base": BaseParams,
     "object": ObjectParams,
     "grasp": GraspParams,

@@ -1,4 +1,5 @@
 """Quadrature encoder on a wheel module's output shaft: an unbounded signed count."""
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

@@ -12,6 +12,7 @@ and the module's current limit clips |tau| to torque_limit_nm. Disabled ("slack"
 open: no current, no torque, no back-EMF braking; only gear friction resists backdriving.
 Enabled with d = 0 the bridge shorts the winding, which brakes at -c * omega.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

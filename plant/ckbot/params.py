@@ -1,4 +1,5 @@
 """Loading plant parameters from the TOML files in `canbench.plant.config` into dataclasses."""
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

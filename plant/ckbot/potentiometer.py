@@ -1,4 +1,5 @@
 """The module's joint potentiometer: a voltage linear in joint angle, with noise and faults."""
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

@@ -11,6 +11,7 @@ inertia) with `step(dt_s, external_torque_nm)`. In a multibody plant (whole_arm)
 integrated by the physics engine instead: the plant asks for `torque_line()` before its step
 and reports the joint back with `follow_joint()` after it; it never calls `step()`.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

@@ -7,6 +7,7 @@ motor mode differentiates it for RPM, commanded as RPM x 45) and `current_sense_
 No joint limit. The wheel-ground load is lumped into load_inertia_kg_m2 (plus an optional
 external torque in `step`).
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

@@ -21,6 +21,7 @@ The motor's reflected rotor inertia N^2 J_rotor is added to link k's own moment 
 fixed parent; an approximation further down a moving chain). The last link of every arm
 carries the curved end-effector, an arc of segment shapes concave toward the link's far side.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

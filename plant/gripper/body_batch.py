@@ -9,23 +9,25 @@ and written from another in a single call each. The record layout is asked of py
 `get_space_bodies` / `set_space_bodies` build their C arguments anew on every call (about 2 us
 in Python); `read` and `write_forces` make the same chipmunk call with arguments built once.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 
 from array import array
 from collections.abc import Sequence
+from typing import Final
 
 import pymunk
 import pymunk.batch as pb
 from pymunk._chipmunk import ffi, lib
 
-_STATE = (
+_STATE: Final = (
     pb.BodyFields.POSITION
     | pb.BodyFields.ANGLE
     | pb.BodyFields.VELOCITY
     | pb.BodyFields.ANGULAR_VELOCITY
 )
-_DRIVE = pb.BodyFields.FORCE | pb.BodyFields.TORQUE
+_DRIVE: Final = pb.BodyFields.FORCE | pb.BodyFields.TORQUE
 
 
 class BodyBatch:

@@ -13,6 +13,7 @@ palm surface at y = 0; the fingers are mirror images about x = 0):
 The stroke theta_s in [0, (w_open - w_closed) / (2 r)] must fit inside the pot's electrical
 travel: checked at load time.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

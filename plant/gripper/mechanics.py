@@ -48,6 +48,7 @@ Sign conventions (motor angles; these are what the sensors see):
   roller tips (mostly outside) is drawn in; one touching both rollers of a finger is held
   between opposing drives (the pair stalls: the "no rotation" state of a firm grasp).
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

@@ -14,12 +14,13 @@ objects, each read per sample):
 Everything under `truth` is ground truth for tests, plots and bench summaries. Firmware must
 never read it.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TypeAlias
+from typing import Final, TypeAlias
 
 import numpy as np
 
@@ -31,7 +32,7 @@ from canbench.plant.sensors.encoder import QuadratureEncoder
 from canbench.plant.sensors.potentiometer import Potentiometer
 
 RngSource: TypeAlias = np.random.Generator | Callable[[str], np.random.Generator]
-SENSOR_STREAMS = (
+SENSOR_STREAMS: Final = (
     "gripper.pot",
     "gripper.left_encoder",
     "gripper.right_encoder",

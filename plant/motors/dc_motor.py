@@ -31,6 +31,7 @@ Two ways to use the model:
   as an affine function of speed, `advance_current(...)` after the step, and
   `set_mechanical_state(...)` with the speed and angle the engine computed.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
 """Parameters of a brushed DC torque motor, loaded from `plant/config/motors.toml`."""
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

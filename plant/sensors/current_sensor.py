@@ -8,6 +8,7 @@ The offset sits at mid-rail so both current directions are measurable; currents 
 Fault hooks: `inject_fault(CurrentSensorFault.STUCK, value_v=...)` freezes the output at a value;
 `inject_fault(CurrentSensorFault.SATURATED, high=True)` pins it to a rail; `clear_fault()`.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

@@ -16,17 +16,19 @@ Lost edges stay lost, as in hardware.
 Counting the edges is the firmware's x4 decoder peripheral
 (`canbench.firmware.runtime.hal.qdec.QuadratureDecoder`), which misses edges above its rate.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 
 import enum
 import math
 from dataclasses import dataclass
+from typing import Final
 
 import numpy as np
 
-TWO_PI = 2.0 * math.pi
-GRAY_AB: tuple[tuple[int, int], ...] = ((0, 0), (0, 1), (1, 1), (1, 0))
+TWO_PI: Final = 2.0 * math.pi
+GRAY_AB: Final[tuple[tuple[int, int], ...]] = ((0, 0), (0, 1), (1, 1), (1, 0))
 
 
 class EncoderFault(enum.Enum):

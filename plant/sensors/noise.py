@@ -6,6 +6,7 @@ successive `standard_normal()` calls, so drawing a block and handing it out one 
 gives every sensor the same noise, sample for sample, as drawing each on demand. The stream must
 be the sensor's own (as `kernel.rng(name)` or a spawned child gives it): a block draws ahead.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

@@ -14,18 +14,20 @@ Fault hooks: `inject_fault(PotFault.OPEN_CIRCUIT)` makes the wiper float (reads 
 plus noise everywhere); `inject_fault(PotFault.EXTRA_NOISE, sigma_v=...)` adds noise;
 `clear_fault()` restores normal operation.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 
 import enum
 import math
 from dataclasses import dataclass
+from typing import Final
 
 import numpy as np
 
 from canbench.plant.sensors.noise import NormalStream
 
-TWO_PI = 2.0 * math.pi
+TWO_PI: Final = 2.0 * math.pi
 
 
 class PotFault(enum.Enum):

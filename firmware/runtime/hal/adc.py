@@ -1,4 +1,5 @@
 """An ADC channel: samples a pin's voltage and quantises it, clipping at the reference."""
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

@@ -14,6 +14,7 @@ Messages: `data_frame(id, data)` builds the classic 11-bit data frames firmware 
 `send` takes a Message too (tests, tools); a handler that reads frames takes a `CanFrame`,
 which either satisfies.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

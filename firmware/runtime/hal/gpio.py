@@ -1,4 +1,5 @@
 """A GPIO line, e.g. a drive's fault output or an enable input."""
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

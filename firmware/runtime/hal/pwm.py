@@ -3,6 +3,7 @@
 The sink is the pin seen from the plant: a callable that takes the volts the output drives. On
 reset both outputs return to zero volts, the state a motor driver's enable pull-down gives.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

@@ -5,6 +5,7 @@ hardware counts each edge as it happens; an input filter limits how fast edges m
 when the shaft turns faster than `max_edge_rate_hz` allows, the excess edges are missed and the
 count falls behind the true position, as on a real decoder.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 
