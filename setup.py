@@ -5,15 +5,16 @@ The folders stay at the top level of the repository (firmware/, plant/, busdrive
 hil_tests/pytest_plugin/); installed, each becomes a subpackage of `canbench` so that generic
 names such as `tools` cannot clash with other distributions. Metadata lives in pyproject.toml.
 
-Compiling, by default: the modules in `COMPILED` run on every tick of every bench (kernel,
-wire, MCU runtime, firmware, motors, sensors, plants). mypyc turns the same type-annotated
-sources into C extensions, installed beside the .py files, which stay the reference; a bench runs
-about 3x faster and bit-identically (hil_tests/test_compiled_core.py compares against the
-sources). CANBENCH_PURE=1 installs pure Python. The build also falls back to pure Python, with a
-warning, when mypyc or a working C compiler is missing, and for editable installs (a stale
-extension would shadow edited sources).
+Compiling, by default: the modules that carry the marker line of tools/compiled_core.py run on
+every tick of every bench (kernel, wire, MCU runtime, firmware, motors, sensors, plants). mypyc
+turns the same type-annotated sources into C extensions, installed beside the .py files, which
+stay the reference; a bench runs about 3x faster and bit-identically
+(hil_tests/test_compiled_core.py compares against the sources). CANBENCH_PURE=1 installs pure
+Python. The build also falls back to pure Python, with a warning, when mypyc or a working C
+compiler is missing, and for editable installs (a stale extension would shadow edited sources).
 """
 
+import importlib.util
 import os
 import shutil
 import sys
@@ -33,76 +34,16 @@ LAYERS = {
     "canbench.pytest_plugin": "hil_tests/pytest_plugin",
 }
 DATA_PATTERNS = ["*.toml", "*.dbc", "*.eds", "*.json"]
-COMPILED = [
-    "plant/kernel.py",
-    "plant/world.py",
-    "plant/can/arbitration.py",
-    "plant/can/bitstream.py",
-    "plant/can/controller.py",
-    "plant/can/crc.py",
-    "plant/can/fault_confinement.py",
-    "plant/can/faults.py",
-    "plant/can/message.py",
-    "plant/can/stats.py",
-    "plant/can/wire.py",
-    "plant/motors/dc_motor.py",
-    "plant/motors/params.py",
-    "plant/sensors/current_sensor.py",
-    "plant/sensors/encoder.py",
-    "plant/sensors/noise.py",
-    "plant/sensors/potentiometer.py",
-    "plant/gripper/config.py",
-    "plant/gripper/body_batch.py",
-    "plant/gripper/mechanics.py",
-    "plant/gripper/plant.py",
-    "plant/ckbot/current_sense.py",
-    "plant/ckbot/edge_roll.py",
-    "plant/ckbot/encoder.py",
-    "plant/ckbot/gearmotor.py",
-    "plant/ckbot/params.py",
-    "plant/ckbot/potentiometer.py",
-    "plant/ckbot/servo_module.py",
-    "plant/ckbot/wheel_module.py",
-    "plant/ckbot/whole_arm.py",
-    "firmware/runtime/mcu.py",
-    "firmware/runtime/rounding.py",
-    "firmware/runtime/task.py",
-    "firmware/runtime/watchdog.py",
-    "firmware/runtime/hal/adc.py",
-    "firmware/runtime/hal/can.py",
-    "firmware/runtime/hal/gpio.py",
-    "firmware/runtime/hal/pwm.py",
-    "firmware/runtime/hal/qdec.py",
-    "firmware/canopen/cob_id.py",
-    "firmware/canopen/device.py",
-    "firmware/canopen/emcy.py",
-    "firmware/canopen/heartbeat.py",
-    "firmware/canopen/nmt_slave.py",
-    "firmware/canopen/object_dictionary.py",
-    "firmware/canopen/pdo.py",
-    "firmware/canopen/sdo_abort.py",
-    "firmware/canopen/sdo_server.py",
-    "firmware/drive/app.py",
-    "firmware/drive/cia402.py",
-    "firmware/drive/config.py",
-    "firmware/drive/current_loop.py",
-    "firmware/drive/estimator.py",
-    "firmware/drive/node.py",
-    "firmware/drive/safety.py",
-    "firmware/supervisor/app.py",
-    "firmware/supervisor/canopen_master.py",
-    "firmware/supervisor/config.py",
-    "firmware/supervisor/decision_table.py",
-    "firmware/supervisor/grasp.py",
-    "firmware/supervisor/motion.py",
-    "firmware/supervisor/roller_speed.py",
-    "firmware/ckbot/config.py",
-    "firmware/ckbot/control.py",
-    "firmware/ckbot/edge_steering.py",
-    "firmware/ckbot/module_app.py",
-    "firmware/ckbot/object_dictionary.py",
-]
 STAGE = Path("build/mypyc_src")
+
+
+def compiled_sources() -> list[str]:
+    """The marked modules (tools/compiled_core.py, loaded by path: canbench is not installed)."""
+    spec = importlib.util.spec_from_file_location("compiled_core", "tools/compiled_core.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.marked_sources(Path("."), list(LAYERS.values()))
 
 
 def find_layer_packages() -> tuple[list[str], dict[str, str]]:
@@ -156,7 +97,7 @@ def c_compiler_works() -> bool:
 
 
 def compiled_extensions() -> list:
-    """mypyc extensions for COMPILED, or [] (pure Python) with the reason as a warning."""
+    """mypyc extensions for the marked modules, or [] (pure Python) with the reason as a warning."""
     if os.environ.get("CANBENCH_PURE") == "1":
         return []
     if "editable_wheel" in sys.argv or "develop" in sys.argv:
@@ -170,7 +111,7 @@ def compiled_extensions() -> list:
         warnings.warn("canbench: no working C compiler; installing pure Python", stacklevel=1)
         return []
     stage_sources()
-    paths = [staged_path(source).as_posix() for source in COMPILED]
+    paths = [staged_path(source).as_posix() for source in compiled_sources()]
     try:
         return mypycify(paths + ["--ignore-missing-imports", "--follow-imports=silent"])
     except (Exception, SystemExit) as exc:  # mypyc exits on a type error it cannot compile

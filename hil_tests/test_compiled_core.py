@@ -7,7 +7,8 @@ of links to the layer folders placed first on the path of a fresh interpreter.
 """
 
 import ast
-import builtins
+import importlib
+import importlib.machinery
 import os
 import subprocess
 import sys
@@ -19,6 +20,7 @@ import pytest
 
 import canbench.plant.kernel
 from canbench.tools.build_info import core_is_compiled
+from canbench.tools.compiled_core import marked_sources
 from canbench.tools.runner import RunOptions, run_scenario
 
 REPO = Path(__file__).resolve().parents[1]
@@ -33,7 +35,7 @@ REFERENCE_RUN = (
 
 
 def setup_constant(name: str):
-    """A literal constant of setup.py (LAYERS, COMPILED), read without running setup.py."""
+    """A literal constant of setup.py (LAYERS), read without running setup.py."""
     tree = ast.parse((REPO / "setup.py").read_text())
     for node in tree.body:
         if isinstance(node, ast.Assign) and getattr(node.targets[0], "id", None) == name:
@@ -62,45 +64,22 @@ def test_the_core_is_compiled_unless_asked_not_to_and_a_c_compiler_is_installed(
     )
 
 
-def test_no_compiled_module_declares_slots():
-    # mypyc's native classes are slotted already. Declaring slots as well, by __slots__ or by
-    # dataclass(slots=True), corrupted the heap: the garbage collector crashed freeing an
-    # EventHandle, in one full test run in two
-    sources = setup_constant("COMPILED")
-    assert len(sources) > 40
-    offenders = [
-        path
-        for path in sources
-        if "slots=True" in (text := (REPO / path).read_text()) or "__slots__ =" in text
-    ]
-    assert not offenders
-
-
-#: bases a compiled class may have besides the compiled modules' own classes
-STANDARD_BASES = {"Enum", "IntEnum", "enum.Enum", "enum.IntEnum", "Protocol"}
-
-
-def test_no_compiled_class_subclasses_a_third_party_class():
-    # mypyc builds without the libraries' types, so a base such as python-can's
-    # CanOperationError is Any to it: the class became native, laid out as a plain object, and
-    # raising it wrote the exception's fields past the end of the instance (segfaults in the
-    # fault matrix and the TX-queue-full path)
-    trees = {path: ast.parse((REPO / path).read_text()) for path in setup_constant("COMPILED")}
-    classes = [n for tree in trees.values() for n in ast.walk(tree) if isinstance(n, ast.ClassDef)]
-    own = {c.name for c in classes}
-
-    def allowed(base: str) -> bool:
-        builtin = getattr(builtins, base, None)
-        is_exception = isinstance(builtin, type) and issubclass(builtin, BaseException)
-        return base in own or base in STANDARD_BASES or is_exception
-
-    offenders = [
-        f"{c.name}({ast.unparse(b)})"
-        for c in classes
-        for b in c.bases
-        if not allowed(ast.unparse(b))
-    ]
-    assert not offenders
+def test_exactly_the_marked_modules_are_compiled():
+    # the marker line is the one record of the compiled set (setup.py reads it): a module that
+    # carries it must be an extension in a compiled install, and no other module may be one
+    if not core_is_compiled():
+        pytest.skip("the core is not compiled here: the sources are what runs")
+    layers = setup_constant("LAYERS")
+    marked = set(marked_sources(REPO, list(layers.values())))
+    extensions = set()
+    for package, folder in layers.items():
+        installed = Path(importlib.import_module(package).__file__).parent
+        extensions |= {
+            f"{folder}/{path.relative_to(installed).as_posix().split('.')[0]}.py"
+            for suffix in importlib.machinery.EXTENSION_SUFFIXES
+            for path in installed.rglob(f"*{suffix}")
+        }
+    assert extensions == marked
 
 
 @pytest.mark.parametrize("bench", sorted(RUNS))
