@@ -21,6 +21,7 @@ import sys
 import sysconfig
 import tempfile
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from setuptools import setup
@@ -113,14 +114,25 @@ def compiled_extensions() -> list:
     stage_sources()
     paths = [staged_path(source).as_posix() for source in compiled_sources()]
     try:
-        return mypycify(paths + ["--ignore-missing-imports", "--follow-imports=silent"])
+        # one C file per module (multi_file), so that the C compiler can work on all cores and
+        # is spared one huge translation unit; all in one group, so calls between modules stay
+        # native calls (separate groups would box them)
+        return mypycify(
+            paths + ["--ignore-missing-imports", "--follow-imports=silent"], multi_file=True
+        )
     except (Exception, SystemExit) as exc:  # mypyc exits on a type error it cannot compile
         warnings.warn(f"canbench: mypyc failed ({exc}); installing pure Python", stacklevel=1)
         return []
 
 
 class BuildExtOrPure(build_ext):
-    """Build the extensions, or none of them: a failed C build leaves a pure-Python install."""
+    """Build the extensions on every core, or none of them: a failed C build leaves a
+    pure-Python install."""
+
+    def finalize_options(self) -> None:
+        super().finalize_options()
+        if not self.parallel:
+            self.parallel = os.cpu_count() or 1  # the per-module stubs, several at a time
 
     def run(self) -> None:
         try:
@@ -129,6 +141,22 @@ class BuildExtOrPure(build_ext):
             for ext in self.extensions:
                 Path(self.get_ext_fullpath(ext.name)).unlink(missing_ok=True)
             warnings.warn(f"canbench: C build failed ({exc}); installing pure Python", stacklevel=1)
+
+    def build_extensions(self) -> None:
+        """The C files of one extension (the shared library holds one per module) compile
+        side by side too: distutils compiles them one after the other."""
+        compile_serially = self.compiler.compile
+        jobs = int(self.parallel or 1)
+
+        def compile_side_by_side(sources: list[str], *args, **kwargs) -> list[str]:
+            with ThreadPoolExecutor(jobs) as pool:
+                objects = pool.map(
+                    lambda source: compile_serially([source], *args, **kwargs), sources
+                )
+                return [path for one in objects for path in one]
+
+        self.compiler.compile = compile_side_by_side
+        super().build_extensions()
 
 
 def remove_stale_builds() -> None:

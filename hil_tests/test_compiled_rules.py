@@ -219,7 +219,6 @@ KNOWN = {
         "firmware/supervisor/canopen_master.py: MasterEvent in poll",
         "firmware/supervisor/canopen_master.py: SdoRequest in _sdo",
         "firmware/supervisor/config.py: SupervisorConfig in with_changes",
-        "firmware/supervisor/decision_table.py: Cell in _build",
         "firmware/supervisor/grasp.py: Torques in _apply",
         "firmware/supervisor/grasp.py: Torques in _approach",
         "firmware/supervisor/grasp.py: Torques in _classify",

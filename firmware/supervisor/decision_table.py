@@ -23,7 +23,6 @@ the one being forced outward, or the one lagging), counter-clockwise -> raise ta
 Where the paper's text is silent (acquisitive grasp while the gripper closes) the cells are
 marked "assumed" and follow the paper's other acquisitive rules; `SOURCE` says which is which.
 """
-# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 
