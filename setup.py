@@ -12,6 +12,11 @@ stay the reference; a bench runs about 3x faster and bit-identically
 (hil_tests/test_compiled_core.py compares against the sources). CANBENCH_PURE=1 installs pure
 Python. The build also falls back to pure Python, with a warning, when mypyc or a working C
 compiler is missing, and for editable installs (a stale extension would shadow edited sources).
+
+How the build is laid out, by measurement (CONTRIBUTING.md, "The compiled core"): one C file per
+module in one shared library, the C files compiled side by side on every core. The one big C
+file mypyc writes by default kept a single core busy for eight minutes; one file per module
+costs the C compiler about 110 CPU seconds at -O3 in all.
 """
 
 import importlib.util
