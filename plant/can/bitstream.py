@@ -21,9 +21,12 @@ bits: 4 + 17 + 6 = 27 or 4 + 21 + 7 = 32 bits, then CRC delimiter, ACK, EOF, int
 Length does not depend on the FD CRC value, so `frame_bits` never computes it.
 
 Modelling choices:
-- A stuff bit due after the last bit of the stuffed region (CRC end in classic frames, data
-  end in FD frames) is counted, as transmitters insert it; in FD it is followed by the
-  fixed stuff bit.
+- A stuff bit due after the last CRC bit of a classic frame is inserted and counted, as
+  transmitters do. In CAN FD the fixed stuff bit that opens the CRC field takes the place of
+  a dynamic stuff bit due after the last data bit: only the fixed bit is sent, and the stuff
+  count does not count it (ISO 11898-1:2015 as the CTU CAN FD core implements it: its
+  bit stuffing unit lets the fixed stuff bit replace a pending dynamic one at the start of
+  the CRC field; the standard's text was not available here to cite a clause).
 - With BRS the rate switches at the BRS sample point and back at the CRC-delimiter sample
   point; at bit granularity the BRS bit is counted at the nominal rate and everything from
   ESI through the CRC delimiter at the data rate.
@@ -123,6 +126,17 @@ class FrameBits:
         num = (
             self.arbitration_bits * data_bitrate_bps + self.data_phase_bits * bitrate_bps
         ) * NS_PER_S
+        return -(-num // (bitrate_bps * data_bitrate_bps))
+
+    def first_bits_ns(self, bits: int, bitrate_bps: int, data_bitrate_bps: int) -> int:
+        """Time of the frame's first `bits` bits from SOF, rounded up: with BRS the bits
+        after the nominal prefix (SOF..BRS and its stuff bits) run at the data bitrate."""
+        if not self.data_phase_bits:
+            return -(-bits * NS_PER_S // bitrate_bps)
+        prefix = self.arbitration_bits - _FD_NOMINAL_TAIL_BITS
+        nominal = bits if bits < prefix else prefix
+        fast = bits - nominal
+        num = (nominal * data_bitrate_bps + fast * bitrate_bps) * NS_PER_S
         return -(-num // (bitrate_bps * data_bitrate_bps))
 
 
@@ -425,7 +439,7 @@ def _fd_frame_bits(
     n = len(data)
     width = header_bits + 8 * n
     message = (header << (8 * n)) | int.from_bytes(data, "big") if n else header
-    stuff = _count_stuff_int(message, width)
+    stuff = _fd_dynamic_stuff(message, width)
     if n > 16:
         crc_field, fixed = _FD_CRC21_FIELD_BITS, _FD_CRC21_FIXED_STUFF
     else:
@@ -440,6 +454,14 @@ def _fd_frame_bits(
         nominal = width + stuff + crc_field + _FD_NOMINAL_TAIL_BITS
         data_phase = 0
     return _frame_bits_value(nominal, data_phase, stuff, fixed)
+
+
+def _fd_dynamic_stuff(message: int, width: int) -> int:
+    """Dynamic stuff bits of an FD frame's SOF..data: a stuff bit due after the last data bit
+    is not sent, the fixed stuff bit at the start of the CRC field takes its place."""
+    state, stuff = _stuff_state(message, width)
+    last_on_wire = (state >> 8) // 5  # a stuff bit just inserted is the complement of the data
+    return stuff - 1 if last_on_wire != message & 1 else stuff
 
 
 def _stuff(bits: str) -> str:
@@ -476,6 +498,32 @@ def frame_bitstream(
     CRC covers the dynamically stuffed SOF..data bits and the stuff count (not the fixed
     stuff bits) from the ISO initial value.
     """
+    region, _, _ = stuffed_region(
+        arbitration_id,
+        data,
+        is_extended=is_extended,
+        is_remote=is_remote,
+        dlc=dlc,
+        is_fd=is_fd,
+        bitrate_switch=bitrate_switch,
+        error_state_indicator=error_state_indicator,
+    )
+    return region + "1" + "0" + "1" + "1" * EOF_BITS + "1" * INTERMISSION_BITS  # CRC del .. IFS
+
+
+def stuffed_region(
+    arbitration_id: int,
+    data: bytes,
+    *,
+    is_extended: bool = False,
+    is_remote: bool = False,
+    dlc: int | None = None,
+    is_fd: bool = False,
+    bitrate_switch: bool = False,
+    error_state_indicator: bool = False,
+) -> tuple[str, int, tuple[int, ...]]:
+    """(SOF through the last CRC bit as sent, where dynamic stuffing ends, the positions of
+    the CAN FD CRC field's fixed stuff bits): what the error signalling checks bit by bit."""
     data = _as_bytes(data) if type(data) is not bytes else data
     frame_bits(  # validates
         arbitration_id,
@@ -488,19 +536,21 @@ def frame_bitstream(
         error_state_indicator=error_state_indicator,
     )
     n = len(data)
-    tail = "1" + "0" + "1" + "1" * EOF_BITS + "1" * INTERMISSION_BITS  # CRC del .. IFS
     if not is_fd:
         header = _classic_header(arbitration_id, data, is_extended, is_remote, dlc)
         hbits = CAN_FRAME_HEADER_EFF_BITS if is_extended else CAN_FRAME_HEADER_SFF_BITS
         unstuffed = format(header, f"0{hbits}b") + "".join(format(b, "08b") for b in data)
         crc = classic_crc15(unstuffed)
-        return _stuff(unstuffed + format(crc, "015b")) + tail
+        region = _stuff(unstuffed + format(crc, "015b"))
+        return region, len(region), ()
     code = _fd_dlc(data, dlc)
     header, hbits, _ = _fd_header(
         arbitration_id, is_extended, bitrate_switch, error_state_indicator, code
     )
     unstuffed = format(header, f"0{hbits}b") + "".join(format(b, "08b") for b in data)
     stuffed = _stuff(unstuffed)
+    if stuffed[-1] != unstuffed[-1]:  # a stuff bit due after the data: the fixed one replaces it
+        stuffed = stuffed[:-1]
     count = len(stuffed) - len(unstuffed)
     gray = _GRAY3[count % 8]
     parity = bin(gray).count("1") & 1
@@ -517,6 +567,8 @@ def frame_bitstream(
             crc_of_int(int(crc_input, 2), len(crc_input), CRC17_POLY, 17, CRC17_INIT_ISO),
         )
     out = [stuffed]
+    fixed: list[int] = []
+    position = len(stuffed)
     last = stuffed[-1]
     # Fixed stuff bit before the stuff count and after every 4 bits of stuff count + CRC.
     field = stuff_count + format(crc, f"0{width}b")
@@ -524,5 +576,7 @@ def frame_bitstream(
         last = "1" if last == "0" else "0"
         chunk = field[i : i + 4]
         out.append(last + chunk)
+        fixed.append(position)
+        position += 1 + len(chunk)
         last = chunk[-1]
-    return "".join(out) + tail
+    return "".join(out), len(stuffed), tuple(fixed)
