@@ -184,7 +184,7 @@ def test_error_passive_then_bus_off_then_recovery_after_128_times_11_bits():
 
 
 def test_forced_bus_off_node_neither_sends_nor_receives_until_recovered():
-    kernel, wire, nodes = make_wire("a", "b")
+    kernel, wire, nodes = make_wire("a", "b", "c")  # c acknowledges while b is bus-off
     got_b = collect(nodes["b"])
     nodes["b"].force_bus_off()
     nodes["a"].send(msg(0x1))

@@ -17,7 +17,8 @@ Grammar (also `FAULT_SPEC_HELP`, shown by `canbench run --help`):
     identifiers are hex (0x181) or decimal; lists 0x181,0x182; ranges 0x700-0x77F
 
     drop:WIRE      [id=IDS] [sender=NODE] [from=T] [to=T|for=S] [p=P] [count=N] [receivers=A,B]
-    corrupt:WIRE   [id=IDS] [sender=NODE] [from=T] [to=T|for=S] [p=P] [count=N]
+    corrupt:WIRE   [id=IDS] [sender=NODE] [from=T] [to=T|for=S] [p=P] [count=N] [receivers=A,B]
+                   (receivers: a disturbance only they see; without, every node sees it)
     delay:WIRE     by=S [id=IDS] [sender=NODE] [from=T] [to=T|for=S] [p=P] [count=N]
     babble:WIRE    id=ID [from=T] [to=T|for=S] [dlc=N] [period=S]
     bus-off:NODE@T                 TEC past 255; the controller recovers after 128 x 11 bits
@@ -57,7 +58,7 @@ fault specs (--fault SPEC, repeatable): KIND:TARGET[:FIELD...]; FIELD is key=val
 '@T' on any field means at=T (virtual seconds; units s, ms, us allowed); ids hex or decimal,
 lists a,b and ranges a-b.
   drop|corrupt:WIRE [id=IDS] [sender=NODE] [from=T] [to=T|for=S] [p=P] [count=N]
-                    (drop also [receivers=A,B])
+                    [receivers=A,B] (drop: who loses it; corrupt: who sees the disturbance)
   delay:WIRE by=S [id=IDS] [sender=NODE] [from=T] [to=T|for=S] [p=P] [count=N]
   babble:WIRE id=ID [from=T] [to=T|for=S] [dlc=N] [period=S]
   bus-off:NODE@T | disconnect:NODE@T[:for=S] | reset:NODE@T | brown-out:NODE@T:for=S
@@ -77,7 +78,7 @@ FAULT_KINDS = (*FRAME_KINDS, "babble", *NODE_KINDS, "sensor")
 _FRAME_KEYS = {"id", "sender", "from", "to", "for", "p", "count"}
 _KEYS: dict[str, set[str]] = {
     "drop": _FRAME_KEYS | {"receivers"},
-    "corrupt": set(_FRAME_KEYS),
+    "corrupt": _FRAME_KEYS | {"receivers"},
     "delay": _FRAME_KEYS | {"by"},
     "babble": {"id", "from", "to", "for", "dlc", "period"},
     "bus-off": {"channel"},

@@ -4,6 +4,11 @@ The file type follows the extension, as `can.Logger` decides it: `.log` (candump
 (Vector ASCII), `.blf` (Vector binary) and the other formats python-can writes. Frames are
 written synchronously from the wire tap, so the file holds exactly the frames the wire carried;
 `close()` flushes and is safe to call twice (it runs on Ctrl-C and SIGTERM too).
+
+A recorder acknowledges the frames it records, as the normal-mode interface of a logger on a
+real bus does (so a lone node being logged is heard); `listen_only=True` records without
+acknowledging. Error frames are stamped at their first error flag, when a controller reports
+them; frames at their end of frame.
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ class WireRecorder:
         *,
         epoch_s: float = DEFAULT_EPOCH_S,
         include_errors: bool = True,
+        listen_only: bool = False,
     ) -> None:
         self.path = Path(path)
         self.wire = wire
@@ -51,14 +57,14 @@ class WireRecorder:
         if isinstance(self._writer, can.ASCWriter):
             _date_asc_header(self._writer, epoch_s)
         self._open = True
-        wire.add_tap(self.on_event)
+        wire.add_tap(self.on_event, acknowledge=not listen_only)
 
     def on_event(self, event: WireEvent) -> None:
         if event.kind is WireEventKind.ERROR and not self.include_errors:
             return
         msg = event.msg
         virtual_s = msg.timestamp  # taps share the event: restore the stamp after writing
-        msg.timestamp = self.epoch_s + event.end_ns / 1e9
+        msg.timestamp = self.epoch_s + event.log_ns / 1e9
         try:
             self._writer.on_message_received(msg)
         except OSError as exc:

@@ -5,6 +5,10 @@ queued at their recorded instant, so the wire reproduces the original schedule w
 was not saturated); `spacing="fast"` keeps the TX mailboxes full, so frames follow each other
 back to back with only arbitration and intermission between them. Error frames in a log are
 counted but not sent: they are the wire's reaction to a fault, not traffic.
+
+The replay tool acknowledges, as the normal-mode interface of a replaying tool does, so a log
+replayed onto an empty wire is still delivered; with `listen_only=True` it does not, and the
+frames then need another node on the wire (or they end in ACK errors, as on a real bus).
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ from pathlib import Path
 import can
 
 from canbench.plant.can.controller import CanController
-from canbench.plant.can.wire import CanWire, WireEvent
+from canbench.plant.can.wire import CanWire, WireEvent, WireEventKind
 from canbench.plant.kernel import NS_PER_S
 
 SPACINGS = ("original", "fast")
@@ -29,6 +33,7 @@ class LogReadError(ValueError):
 @dataclass(slots=True)
 class ReplayReport:
     frames_queued: int = 0
+    frames_delivered: int = 0
     error_frames_skipped: int = 0
     finished: bool = False
 
@@ -55,6 +60,7 @@ class LogReplayer:
         *,
         spacing: str = "original",
         node_name: str = "replay",
+        listen_only: bool = False,
     ) -> None:
         if spacing not in SPACINGS:
             raise ValueError(f"replay spacing must be one of {SPACINGS}, not {spacing!r}")
@@ -67,6 +73,11 @@ class LogReplayer:
         self._first_log_s: float | None = None
         self._start_ns = wire.kernel.now_ns
         self._next: can.Message | None = None
+        wire.add_tap(self._count_delivered, acknowledge=not listen_only)
+
+    def _count_delivered(self, event: WireEvent) -> None:
+        if event.kind is WireEventKind.FRAME and event.sender == self.controller.name:
+            self.report.frames_delivered += 1
 
     def start(self) -> ReplayReport:
         if self.spacing == "fast":

@@ -70,12 +70,15 @@ def expect_frame(
     *,
     where: Callable[[can.Message], bool] | None = None,
     dbc: str | Path | None = None,
+    listen_only: bool = False,
 ) -> can.Message:
     """The first frame with `can_id` (a number or a DBC message name) completing on the wire
     within `within_s` virtual seconds from now (and passing `where`, if given).
 
-    From a wire (or a Bench) only frames that end after the call count. From a CanbenchBus the
-    bus's receive queue is read: frames already queued count, frames of other ids are consumed.
+    From a wire (or a Bench) only frames that end after the call count; while it waits the
+    check acknowledges frames, as a normal-mode interface watching the wire would, unless
+    `listen_only` (then a node alone on the wire sees ACK errors). From a CanbenchBus the bus's
+    receive queue is read: frames already queued count, frames of other ids are consumed.
     """
     __tracebackhide__ = True
     if not within_s >= 0:
@@ -97,7 +100,7 @@ def expect_frame(
         if msg.arbitration_id == wanted and (where is None or where(msg)):
             found.append(msg)
 
-    wire.add_tap(tap)
+    wire.add_tap(tap, acknowledge=not listen_only)
     try:
         kernel.run_until(lambda: bool(found), within_s)
     finally:

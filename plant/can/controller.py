@@ -34,6 +34,10 @@ CAN_EFF_MASK: Final = 0x1FFFFFFF
 MAILBOX_ORDERS: Final = ("id", "fifo")
 
 
+class ListenOnlyError(ValueError):
+    """A frame handed to a listen-only controller, which never transmits."""
+
+
 class TxRequest:
     """A frame waiting for, or taking part in, arbitration."""
 
@@ -113,6 +117,7 @@ class CanController:
         mailbox_order: str = "id",
         loopback: bool = False,
         auto_recovery: bool = True,
+        listen_only: bool = False,
     ) -> None:
         if mailboxes < 1:
             raise ValueError(f"controller {name!r}: needs at least one TX mailbox")
@@ -126,6 +131,8 @@ class CanController:
         self.mailbox_order = mailbox_order
         self.loopback = loopback
         self.auto_recovery = auto_recovery
+        #: bus monitoring: hears every frame, never acknowledges, flags an error or transmits
+        self.listen_only = listen_only
         self.counters = ErrorCounters()
         self.connected = True
         self.wire: CanWire | None = None
@@ -161,6 +168,8 @@ class CanController:
     def send(self, msg: can.Message | Frame) -> None:
         """Queue a frame for transmission; raises ValueError for a malformed frame (TypeError
         for a Message's field of the wrong type)."""
+        if self.listen_only:
+            raise ListenOnlyError(f"{self.name}: a listen-only controller does not transmit")
         frame = msg if isinstance(msg, Frame) else frame_of(msg)
         bits = frame_bits_of(frame)  # validates the frame before it is accepted
         now = self.wire.kernel.now_ns if self.wire is not None else 0
@@ -191,6 +200,12 @@ class CanController:
             return None
         return self._mailboxes[0]
 
+    def isolated_head(self) -> TxRequest | None:
+        """The frame it sends into its own cut-off stub of cable (see `disconnect`)."""
+        if not self._mailboxes or self.counters.bus_off:
+            return None
+        return self._mailboxes[0]
+
     def flush_tx(self) -> None:
         """Abort every queued frame (python-can's `flush_tx_buffer`)."""
         self._mailboxes.clear()
@@ -205,8 +220,8 @@ class CanController:
         if self._queue:
             self._load_mailbox(*self._queue.popleft())
 
-    def on_tx_error(self) -> None:
-        self.counters.on_tx_error()
+    def on_tx_error(self, increment: int) -> None:
+        self.counters.on_tx_error(increment)
 
     # -- receive ------------------------------------------------------------------------------
     def set_filters(self, filters: Sequence[AcceptanceFilter]) -> None:
@@ -245,8 +260,8 @@ class CanController:
     def on_rx_success(self) -> None:
         self.counters.on_rx_success()
 
-    def on_rx_error(self) -> None:
-        self.counters.on_rx_error()
+    def on_rx_error(self, increment: int) -> None:
+        self.counters.on_rx_error(increment)
 
     # -- faults -------------------------------------------------------------------------------
     def force_bus_off(self) -> None:
@@ -256,10 +271,18 @@ class CanController:
             self.wire.notify_bus_off(self)
 
     def disconnect(self) -> None:
-        """Cut the node off the wire: it neither sends nor hears frames until reconnected."""
+        """Cut the node off the wire: nobody hears it and it hears nobody until reconnected.
+        It keeps sending into its stub of cable, where no node acknowledges (the wire runs
+        those attempts: ACK errors up to error-passive)."""
+        if not self.connected:
+            return
         self.connected = False
+        if self.wire is not None:
+            self.wire.isolate(self)
 
     def reconnect(self) -> None:
-        self.connected = True
+        """Join the wire again, once the attempt it is making on its stub has ended."""
         if self.wire is not None:
-            self.wire.notify_pending(self)
+            self.wire.rejoin(self)
+        else:
+            self.connected = True

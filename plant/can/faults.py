@@ -2,8 +2,9 @@
 
 - drop: the frame occupies the bus and is acknowledged, but the chosen receivers (or all) lose
   it, as a receiver FIFO overrun would;
-- corrupt: a bit error part-way through the frame; an error frame follows, the error counters
-  move, and the sender retransmits automatically;
+- corrupt: a disturbance inverts one bit part-way through the frame, as every node sees it
+  (or, with `receivers`, only those receivers: a local disturbance); the error signalling
+  follows bit by bit, the error counters move, and the sender retransmits automatically;
 - delay: the frame is held in its sender for a while before it may arbitrate.
 
 Selectors pick frames by identifier, sender, a virtual-time window and a probability; every
@@ -78,7 +79,11 @@ class FrameFault:
 class Verdict:
     """What the fault rules decided for one transmission attempt."""
 
+    #: the error flag of a disturbance seen by every node would start here: the bit after
+    #: the inverted one
     corrupt_at_bit: int | None = None
+    #: who sees the inverted bit: None every node, else the receivers named
+    seen_by: frozenset[str] | None = None
     #: None: nobody loses the frame; an empty set: every receiver does; else those named
     drop_for: frozenset[str] | None = None
 
@@ -149,7 +154,8 @@ class WireFaults:
         for fault in self._faults:
             if fault.kind is FaultKind.CORRUPT and self._strikes(fault, request, sender, now_ns):
                 last = max(2, request.bits.total_bits - _TRAILER_BITS)
-                return Verdict(corrupt_at_bit=int(self._rng.integers(1, last)))
+                bit = int(self._rng.integers(1, last))
+                return Verdict(corrupt_at_bit=bit, seen_by=fault.receivers or None)
         for fault in self._faults:
             if fault.kind is FaultKind.DROP and self._strikes(fault, request, sender, now_ns):
                 return Verdict(drop_for=fault.receivers or frozenset())

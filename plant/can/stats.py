@@ -1,9 +1,10 @@
 """Bus statistics from a wire tap: frames by kind, bits, load over a sliding window, latency.
 
-Bus load is the fraction of time the bus is busy (frames and error frames, intermission
-included) over the last `window_s` of virtual time; its peak is the largest value seen at any
-frame end. Latency is per identifier, from the moment the frame was queued in its sender's
-mailbox to its end of frame.
+Bus load is the fraction of time the bus is busy (frames and error frames, each with the
+intermission after it) over the last `window_s` of virtual time; its peak is the largest value
+seen at any frame end. Latency is per identifier, from the moment the frame was queued in its
+sender's mailbox to its end of frame. Error frames are counted with their lengths: the bits of
+every error frame (superposed flags and delimiter) and how many dominant bits the flags made.
 """
 # canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
@@ -51,6 +52,9 @@ class BusStatistics:
     first_ns: int | None = None
     last_ns: int = 0
     peak_load: float = 0.0
+    error_frame_bits: int = 0
+    #: dominant bits of the superposed error flags (6..12; 0 for passive flags only) -> count
+    error_flag_lengths: dict[int, int] = field(default_factory=dict)
     per_id_frames: dict[int, int] = field(default_factory=dict)
     latency: dict[int, LatencyStats] = field(default_factory=dict)
     _window: deque[tuple[int, int]] = field(default_factory=deque)
@@ -77,10 +81,9 @@ class BusStatistics:
         return self.data_frames + self.remote_frames
 
     def on_event(self, event: WireEvent) -> None:
-        # busy time counts the frame and its intermission up to the bus going idle
-        busy_ns = event.end_ns - event.start_ns
+        # busy time counts the frame (or error frame) and its intermission up to the bus idle
+        busy_ns = event.end_ns - event.start_ns + self._intermission_ns
         if event.kind is WireEventKind.FRAME:
-            busy_ns += self._intermission_ns
             frame = event.frame
             assert frame is not None  # a completed frame's event carries its fields
             if frame.is_remote_frame:
@@ -97,6 +100,9 @@ class BusStatistics:
             latency.add(event.end_ns - event.queued_ns)
         else:
             self.error_frames += 1
+            self.error_frame_bits += event.error_frame_bits
+            flags = event.flag_dominant_bits
+            self.error_flag_lengths[flags] = self.error_flag_lengths.get(flags, 0) + 1
         if self.first_ns is None:
             self.first_ns = event.start_ns
         self.last_ns = event.end_ns
@@ -130,6 +136,8 @@ class BusStatistics:
             "remote_frames": self.remote_frames,
             "fd_frames": self.fd_frames,
             "error_frames": self.error_frames,
+            "error_frame_bits": self.error_frame_bits,
+            "error_flag_lengths": {str(k): v for k, v in sorted(self.error_flag_lengths.items())},
             "bits": self.bits,
             "bus_load": round(self.mean_load(duration_ns), 6),
             "peak_load": round(self.peak_load, 6),
@@ -144,3 +152,22 @@ class BusStatistics:
                 for can_id, s in sorted(self.latency.items())
             },
         }
+
+
+def node_errors(wire: CanWire, now_ns: int) -> dict[str, dict[str, object]]:
+    """Per node of `wire`: its counters now, their peaks, and the time it spent error-passive
+    and bus-off up to `now_ns`."""
+    nodes: dict[str, dict[str, object]] = {}
+    for controller in wire.controllers:
+        counters = controller.counters
+        passive_ns, bus_off_ns = counters.time_in_states_ns(now_ns)
+        nodes[controller.name] = {
+            "state": counters.state.value,
+            "tec": counters.tec,
+            "rec": counters.rec,
+            "peak_tec": counters.peak_tec,
+            "peak_rec": counters.peak_rec,
+            "error_passive_s": passive_ns / NS_PER_S,
+            "bus_off_s": bus_off_ns / NS_PER_S,
+        }
+    return nodes

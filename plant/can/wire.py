@@ -7,9 +7,15 @@ The wire is event driven, with two events per frame:
     EOF    -> the frame is delivered to every other connected controller (through its filters)
               and to taps (loggers, statistics); 3 bits of intermission later the bus is idle
 
-A corrupted frame ends early in an error frame, raises the error counters, and stays pending
-for automatic retransmission. Frames queued at the same instant arbitrate together, because an
-arbitration is always scheduled as an event rather than run inside `send`.
+A frame needs an acknowledgement: at least one other connected node in normal mode (not
+listen-only, not bus-off), or a tap that acknowledges (a recorder, a replay's observer, as a
+normal-mode interface would). A frame nobody acknowledges, and a corrupted frame, end early in
+an error frame worked out bit by bit (`error_signalling.py`: superposed flags, passive flags,
+delimiter, the counters' rules); the frame stays pending, and is sent again after the 3-bit
+intermission, 8 bits later still if its sender is error-passive (suspend transmission). A node
+cut off the wire keeps sending into its own stub of cable (`stub.py`). Frames queued at the
+same instant arbitrate together, because an arbitration is always scheduled as an event rather
+than run inside `send`.
 """
 # canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
@@ -22,8 +28,18 @@ from typing import Final
 import can
 
 from canbench.plant.can.arbitration import wins
-from canbench.plant.can.bitstream import ERROR_FRAME_BITS, INTERMISSION_BITS
+from canbench.plant.can.bitstream import INTERMISSION_BITS, SUSPEND_TRANSMISSION_BITS
 from canbench.plant.can.controller import CanController, TxRequest
+from canbench.plant.can.error_signalling import (
+    DETECTED_ACK,
+    DETECTED_BIT,
+    DETECTED_FORM,
+    ErrorSignal,
+    Participant,
+    ack_error,
+    layout_of,
+    signal,
+)
 from canbench.plant.can.fault_confinement import (
     RECOVERY_SEQUENCE_BITS,
     RECOVERY_SEQUENCES,
@@ -31,13 +47,18 @@ from canbench.plant.can.fault_confinement import (
 )
 from canbench.plant.can.faults import WireFaults
 from canbench.plant.can.message import Frame, as_message, received
+from canbench.plant.can.stub import CableStub
 from canbench.plant.kernel import NS_PER_S, PRIORITY_WIRE, EventHandle, Kernel
 
 #: SocketCAN error-frame class bits (linux/can/error.h) used for the error frames the wire logs.
 CAN_ERR_PROT: Final = 0x00000008
+CAN_ERR_ACK: Final = 0x00000020  # no acknowledgement of a transmission
 CAN_ERR_BUSOFF: Final = 0x00000040
+CAN_ERR_CNT: Final = 0x00000200  # data[6], data[7] hold the TX and RX error counters
+CAN_ERR_PROT_BIT: Final = 0x01  # data[2]: the transmitter saw a bit error
 CAN_ERR_PROT_FORM_OR_BIT: Final = 0x02  # data[2]: "bit stuffing / form error" family
-ERROR_PASSIVE_SUSPEND_BITS: Final = 8
+CAN_ERR_PROT_TX: Final = 0x80  # data[2]: the error was seen while transmitting
+CAN_ERR_PROT_LOC_ACK: Final = 0x19  # data[3]: in the ACK slot
 
 
 class WireEventKind(Enum):
@@ -72,6 +93,16 @@ class WireEvent:
         self.bits = bits
         self.queued_ns = queued_ns
         self._msg = error
+        #: error frames only: when the first error flag started, the superposed flags'
+        #: dominant bits and the error frame's bits (flags and delimiter)
+        self.flag_ns = end_ns
+        self.flag_dominant_bits = 0
+        self.error_frame_bits = 0
+
+    @property
+    def log_ns(self) -> int:
+        """When a controller reports it: a frame at its end of frame, an error at its flag."""
+        return self.end_ns if self.kind is WireEventKind.FRAME else self.flag_ns
 
     @property
     def msg(self) -> can.Message:
@@ -81,6 +112,39 @@ class WireEvent:
             assert frame is not None  # only an error event has no frame, and it has its msg
             msg = self._msg = as_message(frame)
         return msg
+
+
+def apply_error_counters(controller: CanController, outcome: Participant, now_ns: int) -> None:
+    """What one error frame did to a node's counters (worked out by the signalling)."""
+    if outcome.tec_delta:
+        controller.on_tx_error(outcome.tec_delta)
+    if outcome.rec_delta:
+        controller.on_rx_error(outcome.rec_delta)
+    controller.counters.note_state(now_ns)
+
+
+def error_message(detected: int, sender: CanController, flag_ns: int, channel: str) -> can.Message:
+    """The error frame as SocketCAN reports it: its class, and the sender's TEC and REC."""
+    data = bytearray(8)
+    if detected == DETECTED_ACK:
+        can_id = CAN_ERR_ACK | CAN_ERR_CNT
+        data[3] = CAN_ERR_PROT_LOC_ACK
+    else:
+        can_id = CAN_ERR_PROT | CAN_ERR_CNT
+        kind = CAN_ERR_PROT_BIT if detected == DETECTED_BIT else CAN_ERR_PROT_FORM_OR_BIT
+        data[2] = kind | CAN_ERR_PROT_TX if detected in (DETECTED_BIT, DETECTED_FORM) else kind
+    counters = sender.counters
+    data[6] = min(counters.tec, 255)
+    data[7] = min(counters.rec, 255)
+    return can.Message(
+        timestamp=flag_ns / NS_PER_S,
+        arbitration_id=can_id,
+        is_error_frame=True,
+        is_extended_id=False,
+        dlc=8,
+        data=bytes(data),
+        channel=channel,
+    )
 
 
 class CanWire:
@@ -105,6 +169,8 @@ class CanWire:
         self.faults = WireFaults(kernel.rng(f"wire-faults:{name}"))
         self.controllers: list[CanController] = []
         self._taps: list[Callable[[WireEvent], None]] = []
+        self._acknowledging_taps: list[Callable[[WireEvent], None]] = []
+        self._stubs: dict[str, CableStub] = {}
         #: the bus is busy (a frame, an error frame or intermission) until this instant
         self._busy_until_ns = 0
         self._intermission_ns = self.bit_time_ns(INTERMISSION_BITS)
@@ -114,6 +180,8 @@ class CanWire:
         self._end_of_frame = self.kernel.timer(self._end_frame, PRIORITY_WIRE)
         #: the frame on the bus until its end of frame: sender, request, start, drop verdict
         self._in_flight: tuple[CanController, TxRequest, int, frozenset[str] | None] | None = None
+        #: receivers whose error flags went unseen (passive flags) on the frame in flight
+        self._flagged: list[tuple[CanController, Participant]] | None = None
         self._idle_since_ns = 0
         self._recovery: EventHandle | None = None
         self._bus_off: list[CanController] = []
@@ -138,13 +206,50 @@ class CanWire:
             controller.wire = None
         if controller in self._bus_off:
             self._bus_off.remove(controller)
+        stub = self._stubs.pop(controller.name, None)
+        if stub is not None:
+            stub.stop()
 
-    def add_tap(self, tap: Callable[[WireEvent], None]) -> None:
-        """Observe every frame and error frame (loggers, statistics, bridges)."""
+    def add_tap(self, tap: Callable[[WireEvent], None], *, acknowledge: bool = False) -> None:
+        """Observe every frame and error frame (loggers, statistics, bridges). A tap that
+        `acknowledge`s stands for a normal-mode interface on the wire: while it is attached,
+        every frame is acknowledged."""
         self._taps.append(tap)
+        if acknowledge:
+            self._acknowledging_taps.append(tap)
 
     def remove_tap(self, tap: Callable[[WireEvent], None]) -> None:
         self._taps.remove(tap)
+        if tap in self._acknowledging_taps:
+            self._acknowledging_taps.remove(tap)
+
+    def _acknowledged(self, sender: CanController) -> bool:
+        """Some node other than the sender acknowledges: connected, normal mode, not bus-off."""
+        if self._acknowledging_taps:
+            return True
+        for controller in self.controllers:  # noqa: SIM110 - runs for every frame
+            if (
+                controller is not sender
+                and controller.connected
+                and not controller.listen_only
+                and not controller.counters.bus_off
+            ):
+                return True
+        return False
+
+    # -- a cut cable --------------------------------------------------------------------------
+    def isolate(self, controller: CanController) -> None:
+        """`controller` is cut off: its attempts run on a stub of cable of its own."""
+        stub = self._stubs.get(controller.name)
+        if stub is None:
+            stub = self._stubs[controller.name] = CableStub(self, controller)
+        stub.start()
+
+    def rejoin(self, controller: CanController) -> None:
+        stub = self._stubs.get(controller.name)
+        if stub is None or not stub.rejoin():
+            controller.connected = True
+            self.notify_pending(controller)
 
     def bit_time_ns(self, bits: int) -> int:
         """Duration of `bits` nominal bits, rounded up to whole nanoseconds."""
@@ -157,6 +262,9 @@ class CanWire:
     # -- arbitration --------------------------------------------------------------------------
     def notify_pending(self, controller: CanController) -> None:
         """A controller has a frame ready; arbitrate at the next idle instant."""
+        if not controller.connected:
+            self.isolate(controller)
+            return
         if not self._arbitration.armed:
             now, busy_until = self.kernel.now_ns, self._busy_until_ns
             self._arbitration.arm_at(now if now > busy_until else busy_until)
@@ -198,20 +306,26 @@ class CanWire:
         request.attempts += 1
         verdict = self.faults.judge(request, sender.name, start_ns)
         if verdict.corrupt_at_bit is not None:
-            error_bits = verdict.corrupt_at_bit + ERROR_FRAME_BITS
-            end_ns = start_ns + self.bit_time_ns(error_bits)
-            self._busy_until_ns = end_ns
-            self.kernel.call_at(
-                end_ns,
-                lambda: self._end_error(sender, request, start_ns, error_bits),
-                PRIORITY_WIRE,
-            )
+            self._corrupt(sender, request, start_ns, verdict.corrupt_at_bit - 1, verdict.seen_by)
             return
+        if not self._acknowledged(sender):
+            outcome = ack_error(layout_of(request.frame), sender.state is ErrorState.ERROR_PASSIVE)
+            self._start_error(sender, request, start_ns, outcome, [])
+            return
+        self._send_clean(sender, request, start_ns, verdict.drop_for)
+
+    def _send_clean(
+        self,
+        sender: CanController,
+        request: TxRequest,
+        start_ns: int,
+        drop_for: frozenset[str] | None = None,
+    ) -> None:
         on_wire_ns = request.bits.duration_ns(self.bitrate_bps, self.data_bitrate_bps)
         self._busy_until_ns = start_ns + on_wire_ns
         eof_ns = self._busy_until_ns - self._intermission_ns
         # one frame occupies the bus at a time: the wire holds it, not a closure per frame
-        self._in_flight = (sender, request, start_ns, verdict.drop_for)
+        self._in_flight = (sender, request, start_ns, drop_for)
         self._end_of_frame.arm_at(eof_ns)
 
     # -- completion ---------------------------------------------------------------------------
@@ -223,10 +337,20 @@ class CanWire:
         now = self.kernel.now_ns
         frame = request.frame
         timestamp = now / NS_PER_S
-        sender.on_tx_done(request)
+        sender_counters = sender.counters
+        if sender_counters.tec:  # a success only ever changes a non-zero TEC
+            sender.on_tx_done(request)
+            sender_counters.note_state(now)
+        else:
+            sender.on_tx_done(request)
         arbitration_id = frame.arbitration_id
         is_extended = frame.is_extended_id
         rx = received(frame, timestamp, self.name, True)  # one for every receiver and tap
+        flagged = self._flagged
+        if flagged is not None:
+            self._flagged = None
+            for controller, outcome in flagged:
+                apply_error_counters(controller, outcome, now)
         for controller in self.controllers:
             if controller is sender or not controller.connected:
                 continue
@@ -235,8 +359,11 @@ class CanWire:
                 if controller.auto_recovery:
                     self._recover_if_done(controller, 1)
                 continue
+            if flagged is not None and any(c is controller for c, _ in flagged):
+                continue  # it signalled an error: no frame for it, no successful reception
             if counters.rec:  # a successful reception only ever changes a non-zero REC
                 counters.on_rx_success()
+                counters.note_state(now)
             if drop_for is not None and (not drop_for or controller.name in drop_for):
                 continue
             if controller.accepts(arbitration_id, is_extended):
@@ -260,40 +387,98 @@ class CanWire:
                 tap(event)
         self._finish(sender, self._busy_until_ns)
 
+    # -- error frames -------------------------------------------------------------------------
+    def _corrupt(
+        self,
+        sender: CanController,
+        request: TxRequest,
+        start_ns: int,
+        bit: int,
+        seen_by: frozenset[str] | None,
+    ) -> None:
+        """A disturbance inverts bit `bit` for every node (`seen_by` None) or those named."""
+        receivers = [
+            c
+            for c in self.controllers
+            if c is not sender and c.connected and not c.listen_only and not c.counters.bus_off
+        ]
+        participants = [Participant(sender.state is ErrorState.ERROR_PASSIVE, seen_by is None)]
+        for controller in receivers:
+            disturbed = seen_by is None or controller.name in seen_by
+            participants.append(
+                Participant(controller.state is ErrorState.ERROR_PASSIVE, disturbed)
+            )
+        outcome = signal(layout_of(request.frame), participants, bit, bit)
+        if outcome is None:  # no node saw the disturbance: the frame goes through
+            self._send_clean(sender, request, start_ns)
+            return
+        if participants[0].flag_start < 0:
+            # only error-passive receivers flagged, unseen: the frame is valid but for them
+            pairs = zip(receivers, participants[1:], strict=True)
+            flagged = [(c, p) for c, p in pairs if p.flag_start >= 0]
+            self._flagged = flagged
+            self._send_clean(sender, request, start_ns)
+            return
+        self._start_error(sender, request, start_ns, outcome, receivers)
+
+    def _start_error(
+        self,
+        sender: CanController,
+        request: TxRequest,
+        start_ns: int,
+        outcome: ErrorSignal,
+        receivers: list[CanController],
+    ) -> None:
+        """The bus carries the frame up to the first error flag, then the error frame at the
+        nominal bitrate, then the intermission."""
+        flag_ns = start_ns + request.bits.first_bits_ns(
+            outcome.flag_start, self.bitrate_bps, self.data_bitrate_bps
+        )
+        end_ns = flag_ns + self.bit_time_ns(outcome.error_frame_bits)
+        self._busy_until_ns = end_ns + self._intermission_ns
+        self.kernel.call_at(
+            end_ns,
+            lambda: self._end_error(sender, request, start_ns, flag_ns, outcome, receivers),
+            PRIORITY_WIRE,
+        )
+
     def _end_error(
-        self, sender: CanController, request: TxRequest, start_ns: int, error_bits: int
+        self,
+        sender: CanController,
+        request: TxRequest,
+        start_ns: int,
+        flag_ns: int,
+        outcome: ErrorSignal,
+        receivers: list[CanController],
     ) -> None:
         now = self.kernel.now_ns
-        sender.on_tx_error()
-        for controller in self.controllers:
-            if controller is not sender and controller.connected:
-                controller.on_rx_error()
+        participants = outcome.participants
+        apply_error_counters(sender, participants[0], now)
+        for controller, participant in zip(receivers, participants[1:], strict=True):
+            apply_error_counters(controller, participant, now)
         self.error_frames += 1
+        for controller in tuple(self._bus_off):
+            if controller.auto_recovery and controller is not sender:
+                self._recover_if_done(controller, 1)  # the delimiter and intermission: 11 bits
         if sender.counters.bus_off:
             self.notify_bus_off(sender)
         if self._taps:
-            error = can.Message(
-                timestamp=now / NS_PER_S,
-                arbitration_id=CAN_ERR_PROT,
-                is_error_frame=True,
-                is_extended_id=False,
-                dlc=8,
-                data=bytes([0, 0, CAN_ERR_PROT_FORM_OR_BIT, 0, 0, 0, 0, 0]),
-                channel=self.name,
-            )
             event = WireEvent(
                 WireEventKind.ERROR,
                 None,
                 sender.name,
                 start_ns,
                 now,
-                error_bits,
+                outcome.end,
                 request.queued_ns,
-                error,
+                error_message(outcome.detected, sender, flag_ns, self.name),
             )
+            event.flag_ns = flag_ns
+            event.flag_dominant_bits = outcome.dominant_bits
+            event.error_frame_bits = outcome.error_frame_bits
             for tap in tuple(self._taps):
                 tap(event)
-        self._finish(sender, now)
+        self._finish(sender, now + self._intermission_ns)
 
     def _finish(self, sender: CanController, idle_ns: int) -> None:
         """Release the bus at `idle_ns`; an error-passive sender suspends transmission.
@@ -302,7 +487,7 @@ class CanWire:
         and any frame still pending already has its arbitration scheduled at that instant.
         """
         if sender.counters.state is ErrorState.ERROR_PASSIVE:
-            sender.suspend_until_ns = idle_ns + self.bit_time_ns(ERROR_PASSIVE_SUSPEND_BITS)
+            sender.suspend_until_ns = idle_ns + self.bit_time_ns(SUSPEND_TRANSMISSION_BITS)
         if sender.pending and not self._arbitration.armed:
             self._arbitration.arm_at(idle_ns)  # a retransmission after an error frame
         self._idle_since_ns = idle_ns
@@ -311,6 +496,7 @@ class CanWire:
 
     # -- bus-off recovery ---------------------------------------------------------------------
     def notify_bus_off(self, controller: CanController) -> None:
+        controller.counters.note_state(self.kernel.now_ns)
         if not self.busy and controller not in self._bus_off:
             # its recovery counts idle bits from now, not the idle time before it went bus-off
             self._count_idle_recovery(self.kernel.now_ns)
@@ -358,6 +544,7 @@ class CanWire:
 
     def _recover_if_done(self, controller: CanController, sequences: int) -> None:
         if controller.counters.count_recovery_sequences(sequences):
+            controller.counters.note_state(self.kernel.now_ns)
             self._bus_off.remove(controller)
             if controller.pending:
                 self.notify_pending(controller)
