@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import pytest
 
 from canbench.busdrivers.registry import use_world
+from canbench.plant.can.fault_confinement import ErrorState
 from canbench.plant.can.wire import WireEventKind
 from canbench.plant.world import World
 from canbench.tools.fault_spec import apply_faults
@@ -135,5 +136,46 @@ def test_a_silent_supervisor_takes_every_drive_to_zero_torque_within_three_heart
         else:
             assert abs(motor_of(bench, "squeeze").state.current_a) > 0.2  # still holding
             assert not bench.supervisor.can.bus_off
+    finally:
+        bench.close()
+
+
+CUT_FOR_S = 0.5
+
+
+def test_a_cut_off_supervisor_goes_error_passive_then_sends_stale_frames_on_reconnect():
+    """The cut cable row, with the ACK rule: on its stub of cable nobody acknowledges the
+    supervisor, so it is error-passive after 16 attempts (TEC 128, ISO 11898-1 fault
+    confinement: +8 per ACK error while error-active, none after) and keeps resending its
+    frame. Reconnected, its first frames are the stale ones queued at the cut (SYNC, torque
+    RPDOs); the drives, in FAULT since the heartbeat loss, stay at zero torque."""
+    world = World(seed=0)
+    with use_world(world):
+        bench = gripper.GripperScenario(world, {"object": "sphere", "pose": "inside"})
+    apply_faults(bench, [f"disconnect:supervisor@{HOLD_AT_S}:for={CUT_FOR_S}"])
+    seen = []
+    bench.primary_wire.add_tap(
+        lambda e: (
+            seen.append(e) if e.kind is WireEventKind.FRAME and e.sender == "supervisor" else None
+        )
+    )
+    kernel = world.kernel
+    cut_ns = int(HOLD_AT_S * 1e9)
+    back_ns = cut_ns + int(CUT_FOR_S * 1e9)
+    try:
+        kernel.run_until_ns(cut_ns + 5_000_000)  # 16 attempts take about 3 ms at 500 kbit/s
+        counters = bench.supervisor.can.controller.counters
+        assert counters.tec == 128 and counters.state is ErrorState.ERROR_PASSIVE
+        kernel.run_until_ns(back_ns - 1)
+        assert counters.tec == 128 and not [e for e in seen if e.end_ns > cut_ns + 1_000_000]
+        kernel.run_until_ns(back_ns + 50_000_000)
+        after = [e for e in seen if e.end_ns >= back_ns]
+        assert after and after[0].queued_ns <= cut_ns + 1_000_000  # the frame it was resending
+        stale = [e for e in after if e.queued_ns < back_ns]
+        assert any(0x201 <= e.msg.arbitration_id <= 0x203 for e in stale)  # torque RPDOs
+        for drive in NODE_ID:
+            assert abs(motor_of(bench, drive).state.current_a) < SAFE_CURRENT_A, drive
+        passive_ns, bus_off_ns = counters.time_in_states_ns(kernel.now_ns)
+        assert passive_ns > CUT_FOR_S * 1e9 * 0.99 and bus_off_ns == 0
     finally:
         bench.close()

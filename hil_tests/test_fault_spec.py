@@ -290,7 +290,11 @@ def test_a_cut_cable_is_silent_both_ways_and_a_reconnected_node_carries_on():
     echoes_inside = [t for t, i in seen if i == ECHO_ID and 0.201 < t < 0.5]
     assert echoes_inside == []
     assert [t for t, i in seen if i == ECHO_ID and t > 0.51]
-    assert 69 <= scenario.echoes <= 72  # the frames sent while it was cut off are not heard
+    # the sensor, alone, resends its frame without an acknowledgement (error-passive at the
+    # 16th attempt); queued, its frames of the cut reach the responder once it is back
+    sensor = scenario.sensor.controller.counters
+    assert sensor.peak_tec == 128
+    assert 99 <= scenario.echoes <= 100
 
 
 # -- node (MCU) faults ------------------------------------------------------------------------
