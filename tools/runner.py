@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from canbench.busdrivers.registry import use_world
-from canbench.plant.can.stats import BusStatistics
+from canbench.plant.can.stats import BusStatistics, node_errors
 from canbench.plant.kernel import NS_PER_S
 from canbench.plant.realtime import RealtimePacer
 from canbench.plant.world import World
@@ -160,6 +160,9 @@ def _summary(
     bus = stats.as_dict(world.kernel.now_ns)
     bus["bitrate_bps"] = scenario.primary_wire.bitrate_bps
     bus["wire_frames"] = scenario.primary_wire.frames
+    bus["nodes"] = {
+        name: node_errors(wire, world.kernel.now_ns) for name, wire in world.wires.items()
+    }
     if recorder is not None:
         bus["logged_frames"] = recorder.frames_written
         bus["log"] = str(recorder.path)
