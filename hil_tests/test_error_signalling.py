@@ -20,6 +20,7 @@ from canbench.plant.can.wire import CanWire, WireEventKind
 from canbench.plant.kernel import Kernel
 from canbench.tools.recorder import WireRecorder
 from canbench.tools.replay import LogReplayer
+from canbench.tools.runner import RunOptions, run_scenario
 
 BITRATE = 1_000_000  # one bit is 1000 ns
 BIT_NS = 1000
@@ -317,3 +318,23 @@ def test_the_fd_fixed_stuff_bit_takes_the_place_of_a_dynamic_one_at_the_crc_fiel
             found += 1  # a stuff bit was due right after the data: only the fixed one is there
             assert stream[dynamic_end - 1] != stream[dynamic_end]
     assert found > 0
+
+
+# -- the summary -------------------------------------------------------------------------------
+def test_the_summary_reports_each_nodes_peak_counters_and_time_passive_and_bus_off():
+    summary = run_scenario(
+        RunOptions(
+            "demo",
+            duration_s=1.0,
+            faults=("disconnect:responder@0.2:for=0.3", "bus-off:responder@0.7"),
+        )
+    )
+    nodes = summary["bus"]["nodes"]["can0"]
+    sensor, responder = nodes["sensor"], nodes["responder"]
+    # alone from 0.2 s (passive after 16 attempts) and again while the responder is bus-off,
+    # then passive until enough successes (-1 each, 100 a second) bring TEC under 128
+    assert sensor["peak_tec"] > 128 and sensor["bus_off_s"] == 0
+    assert 0.3 < sensor["error_passive_s"] < 0.4
+    recovery_s = 128 * 11 / summary["bus"]["bitrate_bps"]  # 128 x 11 recessive bits
+    assert responder["peak_tec"] == 256 and responder["bus_off_s"] >= recovery_s
+    assert responder["bus_off_s"] < recovery_s + 0.001
