@@ -335,6 +335,8 @@ def test_the_summary_reports_each_nodes_peak_counters_and_time_passive_and_bus_o
     # then passive until enough successes (-1 each, 100 a second) bring TEC under 128
     assert sensor["peak_tec"] > 128 and sensor["bus_off_s"] == 0
     assert 0.3 < sensor["error_passive_s"] < 0.4
-    recovery_s = 128 * 11 / summary["bus"]["bitrate_bps"]  # 128 x 11 recessive bits
-    assert responder["peak_tec"] == 256 and responder["bus_off_s"] >= recovery_s
-    assert responder["bus_off_s"] < recovery_s + 0.001
+    # 128 x 11 recessive bits, counted while the sensor, alone, resends: about two sequences
+    # in the recessive run that ends each of its passive ACK-error attempts
+    recovery_s = 128 * 11 / summary["bus"]["bitrate_bps"]
+    assert responder["peak_tec"] == 256
+    assert 3 * recovery_s < responder["bus_off_s"] < 6 * recovery_s

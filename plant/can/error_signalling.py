@@ -95,6 +95,9 @@ class ErrorSignal:
         self.dominant_bits = dominant_bits  # dominant bits from the first flag on: the flags
         self.detected = detected
         self.participants = participants
+        #: the first bit of the recessive run the error frame ends with (bus-off nodes count
+        #: 11-bit sequences of recessive bits to recover); set by `signal`
+        self.recessive_from = end
 
     @property
     def error_frame_bits(self) -> int:
@@ -222,13 +225,16 @@ def signal(
     done = 0
     first_flag = -1
     dominant = 0
+    last_dominant = start - 1 - (len(stream[:start]) - len(stream[:start].rstrip("1")))
     t = start
     while done < len(participants) and t < length + 4 * _TAIL_BITS:
         wire = 1
         for index, node in enumerate(participants):
             wire &= _driven(node, index == 0, stream, t)
-        if wire == 0 and first_flag >= 0:
-            dominant += 1
+        if wire == 0:
+            last_dominant = t
+            if first_flag >= 0:
+                dominant += 1
         for index, node in enumerate(participants):
             bit = wire ^ 1 if node.disturbed and t == disturbed_bit else wire
             if node.disturbed and t == disturbed_bit:
@@ -259,7 +265,9 @@ def signal(
         return None
     if not detected:
         detected = DETECTED_BY_RECEIVER
-    return ErrorSignal(first_flag, t, dominant, detected, participants)
+    outcome = ErrorSignal(first_flag, t, dominant, detected, participants)
+    outcome.recessive_from = last_dominant + 1
+    return outcome
 
 
 @lru_cache(maxsize=1024)

@@ -457,9 +457,6 @@ class CanWire:
         for controller, participant in zip(receivers, participants[1:], strict=True):
             apply_error_counters(controller, participant, now)
         self.error_frames += 1
-        for controller in tuple(self._bus_off):
-            if controller.auto_recovery and controller is not sender:
-                self._recover_if_done(controller, 1)  # the delimiter and intermission: 11 bits
         if sender.counters.bus_off:
             self.notify_bus_off(sender)
         if self._taps:
@@ -478,10 +475,23 @@ class CanWire:
             event.error_frame_bits = outcome.error_frame_bits
             for tap in tuple(self._taps):
                 tap(event)
-        self._finish(sender, now + self._intermission_ns)
+        recessive_ns = self._bit_instant_ns(request, start_ns, flag_ns, outcome)
+        self._finish(sender, now + self._intermission_ns, min(recessive_ns, now))
 
-    def _finish(self, sender: CanController, idle_ns: int) -> None:
+    def _bit_instant_ns(
+        self, request: TxRequest, start_ns: int, flag_ns: int, outcome: ErrorSignal
+    ) -> int:
+        """When the recessive run that ends the error frame began (frame bits before the
+        first flag at their rates, flag and delimiter bits at the nominal rate)."""
+        bit = outcome.recessive_from
+        if bit >= outcome.flag_start:
+            return flag_ns + self.bit_time_ns(bit - outcome.flag_start)
+        return start_ns + request.bits.first_bits_ns(bit, self.bitrate_bps, self.data_bitrate_bps)
+
+    def _finish(self, sender: CanController, idle_ns: int, recessive_since_ns: int = -1) -> None:
         """Release the bus at `idle_ns`; an error-passive sender suspends transmission.
+        `recessive_since_ns`: the bus has been recessive since then (an error frame's end),
+        which bus-off nodes count toward their recovery; else since `idle_ns`.
 
         No event marks the bus going idle: `busy` compares the clock with `_busy_until_ns`,
         and any frame still pending already has its arbitration scheduled at that instant.
@@ -490,7 +500,7 @@ class CanWire:
             sender.suspend_until_ns = idle_ns + self.bit_time_ns(SUSPEND_TRANSMISSION_BITS)
         if sender.pending and not self._arbitration.armed:
             self._arbitration.arm_at(idle_ns)  # a retransmission after an error frame
-        self._idle_since_ns = idle_ns
+        self._idle_since_ns = idle_ns if recessive_since_ns < 0 else recessive_since_ns
         if self._bus_off:
             self._schedule_recovery()
 
