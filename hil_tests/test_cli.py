@@ -39,6 +39,16 @@ def test_dbc_prints_the_shipped_dbc():
     assert code == 0 and path.endswith("canbench.dbc") and os.path.isfile(path)
 
 
+def test_dbc_prints_a_benchs_own_dbc_and_refuses_an_unknown_bench(capsys):
+    code, text = run("dbc", "edge-roll")
+    path = text.strip()
+    assert code == 0 and path.endswith("canbench_edge_roll.dbc") and os.path.isfile(path)
+    code, _ = run("dbc", "no-such-bench")
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no bench 'no-such-bench'" in err[0]
+
+
 def test_run_writes_log_and_summary_and_prints_a_short_summary(tmp_path):
     log, summary = tmp_path / "demo.log", tmp_path / "demo.json"
     code, text = run(

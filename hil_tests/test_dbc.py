@@ -17,6 +17,7 @@ from canbench.firmware.ckbot import protocol as ckbot
 from canbench.tools import dbc_generate
 from canbench.tools.decode import (
     MIN_LENGTH_ATTRIBUTE,
+    bench_dbc_path,
     decode_frame,
     decode_log,
     load_dbc,
@@ -210,9 +211,9 @@ def test_every_frame_of_a_bench_log_decodes_with_the_shipped_dbc(bench_log):
         assert frame.signals is not None and frame.problem is None, frame.format()
 
 
-def _cantools_decode(log, *options):
+def _cantools_decode(log, *options, dbc=DBC):
     result = subprocess.run(
-        [sys.executable, "-m", "cantools", "decode", "--single-line", *options, str(DBC)],
+        [sys.executable, "-m", "cantools", "decode", "--single-line", *options, str(dbc)],
         stdin=log.open("rb"),
         capture_output=True,
         text=True,
@@ -236,6 +237,48 @@ def test_cantools_decode_knows_every_frame_of_a_bench_log(bench_log, db):
     loose = _cantools_decode(bench_log, "--no-strict")  # allow_truncated: every frame decodes
     assert len(loose) == len(strict)
     assert [line for line in loose if not decoded.search(line)] == []
+
+
+# -- one DBC per bench -----------------------------------------------------------------------------
+def _bench_of(log):
+    return BENCH_RUNS[log.stem][0]
+
+
+def _bench_db(bench):
+    return cantools.database.load_file(bench_dbc_path(bench), database_format="dbc", strict=True)
+
+
+def test_every_frame_of_a_bench_log_decodes_strictly_with_its_bench_dbc(bench_log):
+    """The bench's own DBC, loaded strictly, decodes every frame of its wire with
+    allow_truncated=False: one layout per identifier, the length each node really sends."""
+    db = _bench_db(_bench_of(bench_log))
+    frames = [m for m in can.LogReader(bench_log) if not m.is_error_frame]
+    assert len(frames) > 20
+    for msg in frames:
+        db.decode_message(msg.arbitration_id, bytes(msg.data), allow_truncated=False)
+
+
+def test_cantools_decode_strict_decodes_every_frame_with_the_bench_dbc(bench_log):
+    dbc = bench_dbc_path(_bench_of(bench_log))
+    lines = _cantools_decode(bench_log, dbc=dbc)
+    frames = [m for m in can.LogReader(bench_log) if not m.is_error_frame]
+    decoded = [line for line in lines if re.search(r" :: \w+\(", line)]
+    assert len(decoded) == len(frames) and len(lines) >= len(frames)
+
+
+@pytest.mark.parametrize("bench", sorted(dbc_generate.BENCH_DBCS))
+def test_each_bench_dbc_carries_its_wires_bitrate(bench, tmp_path):
+    summary = run_scenario(RunOptions(bench, duration_s=0.01))
+    db = _bench_db(bench)
+    assert db.dbc.attributes["Baudrate"].value == summary["bus"]["bitrate_bps"]
+
+
+def test_a_bench_dbc_has_one_heartbeat_layout_its_nodes_send():
+    gripper, whole_arm = _bench_db("gripper"), _bench_db("whole-arm")
+    assert gripper.get_message_by_name("Heartbeat_1").length == 1  # CiA 301: NMT state only
+    assert gripper.get_message_by_name("Heartbeat_16").length == 1  # the supervisor's
+    assert whole_arm.get_message_by_name("Heartbeat_1").length == 3  # CKBot: + type, errors
+    assert not [m for m in gripper.messages if m.name.startswith("Ckbot")]
 
 
 def test_canbench_decode_names_the_gripper_wire_services(tmp_path):

@@ -6,7 +6,7 @@
     canbench sweep SCENARIO [--grid K=a,b] [--range K=A:B:N] [--seeds 0-9] --out FILE ...
     canbench run SCENARIO --from-sweep FILE --trial N [--log FILE] ...
     canbench list
-    canbench dbc
+    canbench dbc [BENCH]
     canbench decode LOG [--dbc FILE] [--absolute]
     canbench stats LOG [--bitrate BPS] [--window S] [--pair REQ:RESP]... [--dbc FILE]
                  [--plot FILE.png]
@@ -35,7 +35,7 @@ import can
 from canbench.plant.kernel import NS_PER_S
 from canbench.plant.realtime import RealtimePacer
 from canbench.plant.world import World
-from canbench.tools.decode import DbcError, load_dbc, shipped_dbc_path
+from canbench.tools.decode import DbcError, bench_dbc_path, load_dbc, shipped_dbc_path
 from canbench.tools.log_stats import (
     DEFAULT_BITRATE_BPS,
     DEFAULT_WINDOW_S,
@@ -176,7 +176,12 @@ def build_parser() -> argparse.ArgumentParser:
     listing = commands.add_parser("list", help="scenarios and their parameters")
     listing.set_defaults(handler=cmd_list)
 
-    dbc = commands.add_parser("dbc", help="print the path of the shipped DBC")
+    dbc = commands.add_parser(
+        "dbc", help="print the path of the catalogue DBC, or of one bench's (strict) DBC"
+    )
+    dbc.add_argument(
+        "bench", nargs="?", metavar="BENCH", help="a bench: its wire's frames and bitrate only"
+    )
     dbc.set_defaults(handler=cmd_dbc)
 
     decode = commands.add_parser("decode", help="print a log's frames with DBC names")
@@ -209,6 +214,11 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("log", type=Path, metavar="LOG")
     replay.add_argument("--fast", action="store_true", help="back to back, not original spacing")
     replay.add_argument("--channel", default="can0", help="wire name (can0)")
+    replay.add_argument(
+        "--listen-only",
+        action="store_true",
+        help="do not acknowledge: frames need another node on the wire (ACK errors otherwise)",
+    )
     replay.add_argument(
         "--bitrate", type=_bitrate, default=DEFAULT_BITRATE_BPS, metavar="BPS",
         help=f"wire bitrate ({DEFAULT_BITRATE_BPS})",
@@ -450,7 +460,13 @@ def _number(value: float) -> str:
 
 
 def cmd_dbc(args: argparse.Namespace, out: TextIO) -> int:
-    path = shipped_dbc_path()
+    if args.bench is None:
+        path = shipped_dbc_path()
+    else:
+        known = scenario_names()
+        if args.bench not in known:
+            raise DbcError(f"no bench {args.bench!r} (benches: {', '.join(known)})")
+        path = bench_dbc_path(args.bench)
     if not path.is_file():
         raise DbcError(f"the shipped DBC is missing at {path}")
     out.write(f"{path}\n")
@@ -476,6 +492,9 @@ def _names(dbc: Path | None) -> dict[tuple[int, bool], str]:
 
 def _dbc_bitrate(dbc: Path | None) -> int | None:
     db = load_dbc(dbc)
+    attribute = db.dbc.attributes.get("Baudrate") if db.dbc is not None else None
+    if attribute is not None:  # a bench's DBC carries its wire's bitrate
+        return int(attribute.value)
     rates = {bus.baudrate for bus in db.buses if bus.baudrate}
     return rates.pop() if len(rates) == 1 else None
 
@@ -504,7 +523,9 @@ def cmd_replay(args: argparse.Namespace, out: TextIO) -> int:
         _check_bridge_available()
     world = World()
     wire = world.wire(args.channel, args.bitrate)
-    replayer = LogReplayer(wire, args.log, spacing="fast" if args.fast else "original")
+    replayer = LogReplayer(
+        wire, args.log, spacing="fast" if args.fast else "original", listen_only=args.listen_only
+    )
     recorder = WireRecorder(wire, args.record) if args.record is not None else None
     close_bridge = start_bridge(wire, *args.bridge) if args.bridge is not None else None
     rate = args.realtime or (BRIDGE_REALTIME_RATE if args.bridge is not None else None)

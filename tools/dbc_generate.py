@@ -1,7 +1,10 @@
-"""Write `firmware/canbench.dbc`: the hand-written fragments plus the generated CANopen services.
+"""Write `firmware/canbench.dbc` (the catalogue: every message) and one DBC per bench
+(`firmware/canbench_<bench>.dbc`: what that bench's wire carries, strictly decodable, with the
+wire's bitrate as the `Baudrate` attribute): the hand-written fragments plus the generated
+CANopen services.
 
-    python -m canbench.tools.dbc_generate           # rewrite firmware/canbench.dbc
-    python -m canbench.tools.dbc_generate --check   # exit 1 if it is not what this writes
+    python -m canbench.tools.dbc_generate           # rewrite the DBCs
+    python -m canbench.tools.dbc_generate --check   # exit 1 if one is not what this writes
 
 The shipped DBC is an output, built from two sources:
 
@@ -18,15 +21,18 @@ syntax, and one message lives in four places of the file (`BO_`, `BO_TX_BU_`, `C
 sections, in that order), so a generated region would be four regions told apart by nothing.
 
 Where two benches put different layouts on one identifier (a drive's heartbeat is 1 byte, a
-CKBot module's 3), the message has the longer layout, whose leading signals are the shorter
-one's, and the attribute `CanbenchMinLength` names the shortest payload a sender puts on the
-wire; `canbench decode` accepts frames from that length up (the missing signals are absent).
+CKBot module's 3), the catalogue's message has the longer layout, whose leading signals are the
+shorter one's, and the attribute `CanbenchMinLength` names the shortest payload a sender puts
+on the wire; `canbench decode` accepts frames from that length up (the missing signals are
+absent). Strict tools (cantools without `--no-strict`) need a bench's own DBC, which has one
+layout per identifier: a 1-byte heartbeat on the gripper's wire, a 3-byte one on CKBot wires.
 """
 
 from __future__ import annotations
 
 import argparse
 import difflib
+import importlib
 import re
 import sys
 from collections.abc import Iterable, Sequence
@@ -39,7 +45,7 @@ from canbench.firmware.canopen import cob_id
 from canbench.firmware.canopen.nmt_slave import NmtCommand
 from canbench.firmware.ckbot import protocol as ckbot
 from canbench.firmware.supervisor.config import load_supervisor_config
-from canbench.tools.decode import MIN_LENGTH_ATTRIBUTE
+from canbench.tools.decode import MIN_LENGTH_ATTRIBUTE, bench_dbc_path
 
 FIRMWARE_DIR = Path(__file__).resolve().parents[1] / "firmware"
 FRAGMENT_DIR = FIRMWARE_DIR / "dbc"
@@ -77,6 +83,12 @@ CATALOGUE_COMMENT = (
     "services of every node id the benches use; edit those, not this file. "
     f"{MIN_LENGTH_ATTRIBUTE}: the shortest payload a sender puts on the wire, which carries the "
     'leading signals only (0 = the full length).";'
+)
+#: the network attribute CANdb++ and most DBC tools read a bus's bitrate from
+BAUDRATE_ATTRIBUTE = "Baudrate"
+BAUDRATE_DEFINITION = (
+    f'BA_DEF_ "{BAUDRATE_ATTRIBUTE}" INT 1000 1000000;',
+    f'BA_DEF_DEF_ "{BAUDRATE_ATTRIBUTE}" 500000;',
 )
 ATTRIBUTE_DEFINITION = (
     f'BA_DEF_ BO_ "{MIN_LENGTH_ATTRIBUTE}" INT 0 8;',
@@ -154,22 +166,29 @@ SDO_SIGNALS = (
 
 @dataclass(frozen=True)
 class Roles:
-    """Who is node n on each bench's wire: the names used as senders and receivers."""
+    """Who is node n on a wire: the names used as senders and receivers. The catalogue has
+    the gripper's nodes and CKBot modules at once; a bench's DBC has its own kind only."""
 
     drives: dict[int, str]
-    supervisor_id: int
+    supervisor_id: int | None
+    ckbot: bool = True  # CKBot modules (and their host) at every node id
+
+    def _module(self) -> tuple[str, ...]:
+        return ("CKBOT_MODULE",) if self.ckbot else ()
 
     def slave(self, n: int) -> tuple[str, ...]:
         """Nodes with node id n that serve SDO and send EMCY: a drive, a CKBot module."""
-        return ((self.drives[n],) if n in self.drives else ()) + ("CKBOT_MODULE",)
+        return ((self.drives[n],) if n in self.drives else ()) + self._module()
 
     def heartbeat_producers(self, n: int) -> tuple[str, ...]:
+        drive = (self.drives[n],) if n in self.drives else ()
         supervisor = ("SUPERVISOR",) if n == self.supervisor_id else ()
-        return self.slave(n)[:-1] + supervisor + ("CKBOT_MODULE",)
+        return drive + supervisor + self._module()
 
     def master(self, n: int) -> tuple[str, ...]:
         """The nodes that talk to node n as NMT master / SDO client / heartbeat consumer."""
-        return (("SUPERVISOR",) if n in self.drives else ()) + ("CKBOT_HOST",)
+        host = ("CKBOT_HOST",) if self.ckbot else ()
+        return (("SUPERVISOR",) if n in self.drives else ()) + host
 
     def who(self, n: int) -> str:
         names = []
@@ -177,10 +196,18 @@ class Roles:
             names.append(f"gripper drive {self.drives[n]}")
         if n == self.supervisor_id:
             names.append("the gripper's grasp supervisor")
-        return " or ".join([*names, f"CKBot module {n}"])
+        if self.ckbot:
+            names.append(f"CKBot module {n}")
+        return " or ".join(names)
+
+    def one_byte_heartbeat(self, n: int) -> bool:
+        """A CiA 301 heartbeat (NmtState only): the drives' and the supervisor's."""
+        return n in self.drives or n == self.supervisor_id
 
 
-def gripper_roles() -> Roles:
+def gripper_roles(ckbot: bool = True) -> Roles:
+    """The gripper's drives and supervisor, with CKBot modules beside them (the catalogue) or
+    alone (the gripper bench's own DBC)."""
     config = load_supervisor_config()
     d = config.drives
     drives = {
@@ -188,18 +215,22 @@ def gripper_roles() -> Roles:
         d.left_node: "DRIVE_LEFT",
         d.right_node: "DRIVE_RIGHT",
     }
-    return Roles(drives=drives, supervisor_id=config.bus.node_id)
+    return Roles(drives=drives, supervisor_id=config.bus.node_id, ckbot=ckbot)
+
+
+CKBOT_ROLES = Roles(drives={}, supervisor_id=None)
 
 
 def broadcast_messages(roles: Roles) -> list[Message]:
     sync_hz = round(1.0 / load_supervisor_config().bus.sync_period_s)
-    return [
+    masters = (("SUPERVISOR",) if roles.drives else ()) + (("CKBOT_HOST",) if roles.ckbot else ())
+    messages = [
         Message(
             cob_id.NMT,
             "NMT",
             2,
-            ("SUPERVISOR", "CKBOT_HOST"),
-            (*roles.drives.values(), "CKBOT_MODULE"),
+            masters,
+            (*roles.drives.values(), *roles._module()),
             (Signal("Command", 0, 8), Signal("NodeId", 8, 8, maximum=127)),
             "CiA 301 NMT command of the master (gripper supervisor, CKBot host): Command to the "
             "node NodeId, 0 = every node.",
@@ -217,6 +248,7 @@ def broadcast_messages(roles: Roles) -> list[Message]:
             "1-byte counter (CiA 301), which no canbench node sends.",
         ),
     ]
+    return messages if roles.drives else messages[:1]  # no SYNC without the supervisor
 
 
 def node_messages(roles: Roles, n: int) -> list[Message]:
@@ -235,7 +267,9 @@ def node_messages(roles: Roles, n: int) -> list[Message]:
         Signal("ModuleType", 8, 8, maximum=2),
         Signal("Errors", 16, 8),
     )
-    short_heartbeat = n in roles.drives or n == roles.supervisor_id
+    short_heartbeat = roles.one_byte_heartbeat(n)
+    if short_heartbeat and not roles.ckbot:
+        heartbeat_signals = heartbeat_signals[:1]
     # the drives watch the supervisor's heartbeat (their 0x1016 consumer)
     supervised_by = tuple(roles.drives.values()) if n == roles.supervisor_id else ()
     return [
@@ -256,21 +290,28 @@ def node_messages(roles: Roles, n: int) -> list[Message]:
         Message(
             cob_id.HEARTBEAT_BASE + n,
             f"Heartbeat_{n}",
-            3,
+            len(heartbeat_signals),
             roles.heartbeat_producers(n),
             master + supervised_by,
             heartbeat_signals,
             f"CiA 301 heartbeat, 0x700 + node id, of {who}: NmtState (BOOTUP = boot-up message). "
             + (
-                "Drives and the supervisor send NmtState only (1 byte, every 0x1017 ms); "
+                "Drives and the supervisor send NmtState only (1 byte, every 0x1017 ms)"
+                + ("; " if roles.ckbot else ".")
                 if short_heartbeat
                 else ""
             )
-            + "a CKBot module adds ModuleType and Errors (bit 0 pot open, 1 pot noisy, 2 torque "
-            "limited, 3 last command refused), once a second; a CKBot host drops a module "
-            "silent for 2.0 s.",
-            {"NmtState": NMT_STATE, "ModuleType": MODULE_TYPE},
-            min_length=1 if short_heartbeat else None,
+            + (
+                "a CKBot module adds ModuleType and Errors (bit 0 pot open, 1 pot noisy, 2 "
+                "torque limited, 3 last command refused), once a second; a CKBot host drops a "
+                "module silent for 2.0 s."
+                if roles.ckbot
+                else ""
+            ),
+            {"NmtState": NMT_STATE, "ModuleType": MODULE_TYPE}
+            if roles.ckbot
+            else {"NmtState": NMT_STATE},
+            min_length=1 if short_heartbeat and roles.ckbot else None,
         ),
         Message(
             cob_id.SDO_RX_BASE + n,
@@ -334,6 +375,89 @@ def generated_messages() -> list[Message]:
     return broadcast_messages(roles) + by_service
 
 
+def bench_messages(roles: Roles, node_ids: Sequence[int]) -> list[Message]:
+    """The generated messages of one bench's wire: what its nodes of `roles` send."""
+    messages = broadcast_messages(roles) if node_ids else []
+    for service in range(len(node_messages(roles, node_ids[0]))) if node_ids else ():
+        for n in node_ids:
+            message = node_messages(roles, n)[service]
+            if _sent_on(roles, n, message):
+                messages.append(message)
+    return messages
+
+
+def _sent_on(roles: Roles, n: int, message: Message) -> bool:
+    """Whether node id n's message of this service exists on a wire with only `roles`."""
+    if roles.ckbot:
+        return True
+    if message.name.startswith("Ckbot"):
+        return False
+    return n in roles.drives or message.name.startswith("Heartbeat_")
+
+
+@dataclass(frozen=True)
+class BenchDbc:
+    """One bench's wire as a DBC of its own: its fragments, its generated nodes, its bitrate."""
+
+    bench: str
+    fragments: tuple[str, ...]  # file names in FRAGMENT_DIR
+    gripper: bool  # the gripper's drives and supervisor (else CKBot modules, if any)
+    node_ids: tuple[int, ...]
+    bitrate_module: str  # where the bench's bitrate is declared (module, name)
+    bitrate_name: str
+
+    @property
+    def path(self) -> Path:
+        return bench_dbc_path(self.bench)
+
+    def bitrate_bps(self) -> int:
+        module = importlib.import_module(self.bitrate_module)
+        value = getattr(module, self.bitrate_name)
+        if isinstance(value, int):
+            return value
+        return int({p.name: p.default for p in value.parameters}["bitrate_bps"])
+
+    def roles(self) -> Roles:
+        return gripper_roles(ckbot=False) if self.gripper else CKBOT_ROLES
+
+    def generated(self) -> list[Message]:
+        node_ids = _gripper_node_ids() if self.gripper else self.node_ids
+        return bench_messages(self.roles(), node_ids)
+
+
+def _gripper_node_ids() -> tuple[int, ...]:
+    roles = gripper_roles(ckbot=False)
+    assert roles.supervisor_id is not None  # the gripper has its supervisor
+    return (*sorted(roles.drives), roles.supervisor_id)
+
+
+#: every bench's wire; CKBot node ids: edge-roll's three modules, whole-arm's largest layout
+BENCH_DBCS = {
+    "demo": BenchDbc(
+        "demo", ("demo.dbc",), False, (), "canbench.tools.scenarios.demo", "DemoScenario"
+    ),
+    "gripper": BenchDbc(
+        "gripper", ("gripper.dbc",), True, (), "canbench.tools.benches.gripper", "BITRATE_BPS"
+    ),
+    "edge-roll": BenchDbc(
+        "edge-roll",
+        ("edge_roll.dbc",),
+        False,
+        (1, 2, 3),
+        "canbench.tools.benches.edge_roll",
+        "BITRATE_BPS",
+    ),
+    "whole-arm": BenchDbc(
+        "whole-arm",
+        (),
+        False,
+        tuple(range(1, 14)),
+        "canbench.tools.benches.whole_arm",
+        "BITRATE_BPS",
+    ),
+}
+
+
 # -- the fragments ------------------------------------------------------------------------------
 @dataclass
 class Fragments:
@@ -388,7 +512,13 @@ def _store(merged: Fragments, statement: list[str]) -> None:
 
 
 # -- the merge ----------------------------------------------------------------------------------
-def render(fragments: Fragments, generated: Sequence[Message]) -> str:
+def render(
+    fragments: Fragments,
+    generated: Sequence[Message],
+    *,
+    comment: str = CATALOGUE_COMMENT,
+    bitrate_bps: int | None = None,
+) -> str:
     owned = fragments.frame_ids & {m.frame_id for m in generated}
     if owned != set(OWNED_BY_FRAGMENTS):
         raise DbcGenerateError(
@@ -407,9 +537,11 @@ def render(fragments: Fragments, generated: Sequence[Message]) -> str:
     senders += [
         f"BO_TX_BU_ {m.frame_id} : {','.join(m.senders)};" for m in generated if len(m.senders) > 1
     ]
-    comments = [CATALOGUE_COMMENT, *fragments.comments]
+    comments = [comment, *fragments.comments]
     comments += [f'CM_ BO_ {m.frame_id} "{m.comment}";' for m in generated]
     attributes = [*ATTRIBUTE_DEFINITION]
+    if bitrate_bps is not None:
+        attributes += [*BAUDRATE_DEFINITION, f'BA_ "{BAUDRATE_ATTRIBUTE}" {bitrate_bps};']
     attributes += [
         f'BA_ "{MIN_LENGTH_ATTRIBUTE}" BO_ {m.frame_id} {m.min_length};'
         for m in generated
@@ -428,7 +560,28 @@ def build(fragment_dir: Path = FRAGMENT_DIR) -> str:
     paths = sorted(fragment_dir.glob("*.dbc"))
     if not paths:
         raise DbcGenerateError(f"no DBC fragments in {fragment_dir} (a source checkout has them)")
-    text = render(read_fragments(paths), generated_messages())
+    return _checked(render(read_fragments(paths), generated_messages()))
+
+
+def build_bench(spec: BenchDbc, fragment_dir: Path = FRAGMENT_DIR) -> str:
+    """One bench's DBC: its fragments and generated services only, and its wire's bitrate."""
+    paths = [fragment_dir / name for name in spec.fragments]
+    missing = [p.name for p in paths if not p.is_file()]
+    if missing:
+        raise DbcGenerateError(f"no DBC fragment {missing[0]} in {fragment_dir}")
+    comment = (
+        f"CM_ \"The {spec.bench} bench's wire: every frame its nodes send, {spec.bitrate_bps()} "
+        "bit/s. Generated by tools/dbc_generate.py from the fragments firmware/dbc/*.dbc and the "
+        "CiA 301 services of the bench's nodes; edit those, not this file.\";"
+    )
+    text = render(
+        read_fragments(paths), spec.generated(), comment=comment, bitrate_bps=spec.bitrate_bps()
+    )
+    return _checked(text)
+
+
+def _checked(text: str) -> str:
+    """The text, once cantools loads it strictly and finds one message per identifier."""
     try:
         db = cantools.database.load_string(text, database_format="dbc", strict=True)
     except Exception as exc:  # cantools' parse errors and its strict-mode ValueErrors
@@ -439,31 +592,43 @@ def build(fragment_dir: Path = FRAGMENT_DIR) -> str:
     return text
 
 
+def outputs() -> list[tuple[Path, str]]:
+    """Every DBC this script writes, with its text: the catalogue, then each bench's."""
+    written = [(OUTPUT, build())]
+    for spec in BENCH_DBCS.values():
+        written.append((FIRMWARE_DIR / bench_dbc_path(spec.bench).name, build_bench(spec)))
+    return written
+
+
+def _stale(path: Path, text: str) -> bool:
+    current = path.read_text() if path.exists() else ""
+    if current == text:
+        return False
+    diff = difflib.unified_diff(
+        current.splitlines(), text.splitlines(), str(path), "generated", lineterm="", n=1
+    )
+    print("\n".join(list(diff)[:40]), file=sys.stderr)
+    print(f"{path} is out of date: run python -m canbench.tools.dbc_generate", file=sys.stderr)
+    return True
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m canbench.tools.dbc_generate")
-    parser.add_argument("--check", action="store_true", help="only compare with the shipped DBC")
+    parser.add_argument("--check", action="store_true", help="only compare with the shipped DBCs")
     args = parser.parse_args(argv)
     try:
-        text = build()
+        written = outputs()
     except DbcGenerateError as exc:
         print(f"dbc_generate: {exc}", file=sys.stderr)
         return 2
-    current = OUTPUT.read_text() if OUTPUT.exists() else ""
     if args.check:
-        if current == text:
-            return 0
-        diff = difflib.unified_diff(
-            current.splitlines(), text.splitlines(), str(OUTPUT), "generated", lineterm="", n=1
-        )
-        print("\n".join(list(diff)[:40]), file=sys.stderr)
-        print(
-            f"{OUTPUT} is out of date: run python -m canbench.tools.dbc_generate", file=sys.stderr
-        )
-        return 1
-    if current != text:
-        OUTPUT.write_text(text)
-    count = len(re.findall(r"^BO_ ", text, flags=re.MULTILINE))
-    print(f"{OUTPUT}: {count} messages")
+        stale = [path for path, text in written if _stale(path, text)]
+        return 1 if stale else 0
+    for path, text in written:
+        if not path.exists() or path.read_text() != text:
+            path.write_text(text)
+        count = len(re.findall(r"^BO_ ", text, flags=re.MULTILINE))
+        print(f"{path}: {count} messages")
     return 0
 
 

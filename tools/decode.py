@@ -30,8 +30,14 @@ class DbcError(ValueError):
 
 
 def shipped_dbc_path() -> Path:
-    """Path of the project's one DBC, as installed with the package."""
+    """Path of the project's catalogue DBC (every message), as installed with the package."""
     return Path(str(resources.files(DBC_PACKAGE).joinpath(DBC_NAME)))
+
+
+def bench_dbc_path(bench: str) -> Path:
+    """Path of one bench's DBC (its wire's frames only, with its bitrate), as installed."""
+    name = f"canbench_{bench.replace('-', '_')}.dbc"
+    return Path(str(resources.files(DBC_PACKAGE).joinpath(name)))
 
 
 @lru_cache(maxsize=8)
