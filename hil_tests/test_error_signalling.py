@@ -243,7 +243,7 @@ def test_a_receiver_that_sees_a_dominant_bit_after_its_own_flag_adds_8_to_rec():
 def test_an_error_passive_receivers_passive_flag_does_not_destroy_the_frame():
     """15 local disturbances at b (+9 each) make it error-passive; the 16th is signalled with
     a passive flag, which nobody else sees: a and c take the frame, b counts +1 (rule 1).
-    Then rule 8: a successful reception sets a REC above 127 to 127, and -1 per frame after."""
+    Then rule 8: a successful reception sets a REC above 127 to 119..127 (127 here), -1 after."""
     kernel, wire, nodes = make_wire("a", "b", "c")
     wire.faults.add(FrameFault(FaultKind.CORRUPT, receivers=frozenset({"b"}), max_count=16))
     seen = events(wire)

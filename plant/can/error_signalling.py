@@ -3,8 +3,8 @@ the superposed flags and the error frame last, and how every node's error counte
 
 It runs on the error path only (a corrupted frame, a frame nobody acknowledges), from the bit
 where the error happens to the end of the error delimiter; an error-free frame never gets here.
-The rules, as Bosch's CAN 2.0 (part A/B, sections 6 "error handling" and 8 "fault
-confinement"; ISO 11898-1 took them over unchanged):
+The rules, as Bosch's CAN 2.0 (part A/B, sections 7 "error handling" and 8 "fault
+confinement", which ISO 11898-1 took over):
 
 - detection: a transmitter monitors every bit it sends (bit error) and expects a dominant ACK
   slot (ACK error); a receiver sees a stuff error at the sixth equal bit of the dynamically
