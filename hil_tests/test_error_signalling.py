@@ -18,6 +18,7 @@ from canbench.plant.can.message import frame_of
 from canbench.plant.can.stats import BusStatistics
 from canbench.plant.can.wire import CanWire, WireEventKind
 from canbench.plant.kernel import Kernel
+from canbench.pytest_plugin import expect_frame
 from canbench.tools.recorder import WireRecorder
 from canbench.tools.replay import LogReplayer
 from canbench.tools.runner import RunOptions, run_scenario
@@ -119,6 +120,15 @@ def test_a_replay_onto_an_empty_wire_still_delivers_unless_listen_only(tmp_path)
         report = replayer.start()
         kernel.run_for(0.01)
         assert wire.frames == report.frames_delivered == delivered
+
+
+def test_expect_frame_acknowledges_a_lone_node_unless_listen_only():
+    kernel, wire, nodes = make_wire("a")
+    nodes["a"].send(FRAME)
+    with pytest.raises(AssertionError, match="no frame 0x123"):
+        expect_frame(wire, 0x123, within_s=0.002, listen_only=True)
+    assert nodes["a"].state is ErrorState.ERROR_PASSIVE
+    assert expect_frame(wire, 0x123, within_s=0.001).data == FRAME.data
 
 
 # -- retransmission timing ----------------------------------------------------------------------

@@ -164,13 +164,15 @@ def expect_signal(
     *,
     within_s: float | None = None,
     dbc: str | Path | None = None,
+    listen_only: bool = False,
 ) -> Any:
     """Run until a frame of `message` carries `signal` satisfying `check`; return the value.
 
     check: a predicate `value -> bool`, bounds `(low, high)` (inclusive), or a value to equal
     (floats compared to 1e-9 relative). The deadline is `by_s`, an absolute virtual time
     (`kernel.now_s` scale), or `within_s` seconds from now: give exactly one. Signals are decoded
-    with the project's DBC (or `dbc`), named choices as their names.
+    with the project's DBC (or `dbc`), named choices as their names. While it waits the check
+    acknowledges frames, as `expect_frame` does, unless `listen_only`.
     """
     __tracebackhide__ = True
     if (by_s is None) == (within_s is None):
@@ -214,7 +216,7 @@ def expect_signal(
             f"{db_message.name}.{signal}: deadline t={deadline_s:g} s is already past "
             f"(now t={start_s:.6f} s)"
         )
-    wire.add_tap(tap)
+    wire.add_tap(tap, acknowledge=not listen_only)
     try:
         kernel.run_until(lambda: bool(found), deadline_s - start_s)
     finally:
