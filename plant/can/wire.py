@@ -305,27 +305,20 @@ class CanWire:
     def _transmit(self, sender: CanController, request: TxRequest, start_ns: int) -> None:
         request.attempts += 1
         verdict = self.faults.judge(request, sender.name, start_ns)
-        if verdict.corrupt_at_bit is not None:
-            self._corrupt(sender, request, start_ns, verdict.corrupt_at_bit - 1, verdict.seen_by)
+        corrupt_at_bit = verdict.corrupt_at_bit
+        if corrupt_at_bit is not None and self._corrupt(
+            sender, request, start_ns, corrupt_at_bit - 1, verdict.seen_by
+        ):
             return
         if not self._acknowledged(sender):
             outcome = ack_error(layout_of(request.frame), sender.state is ErrorState.ERROR_PASSIVE)
             self._start_error(sender, request, start_ns, outcome, [])
             return
-        self._send_clean(sender, request, start_ns, verdict.drop_for)
-
-    def _send_clean(
-        self,
-        sender: CanController,
-        request: TxRequest,
-        start_ns: int,
-        drop_for: frozenset[str] | None = None,
-    ) -> None:
         on_wire_ns = request.bits.duration_ns(self.bitrate_bps, self.data_bitrate_bps)
         self._busy_until_ns = start_ns + on_wire_ns
         eof_ns = self._busy_until_ns - self._intermission_ns
         # one frame occupies the bus at a time: the wire holds it, not a closure per frame
-        self._in_flight = (sender, request, start_ns, drop_for)
+        self._in_flight = (sender, request, start_ns, verdict.drop_for)
         self._end_of_frame.arm_at(eof_ns)
 
     # -- completion ---------------------------------------------------------------------------
@@ -395,8 +388,10 @@ class CanWire:
         start_ns: int,
         bit: int,
         seen_by: frozenset[str] | None,
-    ) -> None:
-        """A disturbance inverts bit `bit` for every node (`seen_by` None) or those named."""
+    ) -> bool:
+        """A disturbance inverts bit `bit` for every node (`seen_by` None) or those named.
+        True if an error frame follows; False if the frame goes through (nobody saw it, or
+        only error-passive receivers, whose passive flags nobody else sees)."""
         receivers = [
             c
             for c in self.controllers
@@ -409,17 +404,15 @@ class CanWire:
                 Participant(controller.state is ErrorState.ERROR_PASSIVE, disturbed)
             )
         outcome = signal(layout_of(request.frame), participants, bit, bit)
-        if outcome is None:  # no node saw the disturbance: the frame goes through
-            self._send_clean(sender, request, start_ns)
-            return
+        if outcome is None:  # no node saw the disturbance
+            return False
         if participants[0].flag_start < 0:
             # only error-passive receivers flagged, unseen: the frame is valid but for them
             pairs = zip(receivers, participants[1:], strict=True)
-            flagged = [(c, p) for c, p in pairs if p.flag_start >= 0]
-            self._flagged = flagged
-            self._send_clean(sender, request, start_ns)
-            return
+            self._flagged = [(c, p) for c, p in pairs if p.flag_start >= 0]
+            return False
         self._start_error(sender, request, start_ns, outcome, receivers)
+        return True
 
     def _start_error(
         self,
