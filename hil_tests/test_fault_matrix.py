@@ -163,7 +163,7 @@ def test_a_cut_off_supervisor_goes_error_passive_then_sends_stale_frames_on_reco
     cut_ns = int(HOLD_AT_S * 1e9)
     back_ns = cut_ns + int(CUT_FOR_S * 1e9)
     try:
-        kernel.run_until_ns(cut_ns + 5_000_000)  # 16 attempts take about 3 ms at 500 kbit/s
+        kernel.run_until_ns(cut_ns + 5_000_000)  # 16 attempts take about 1 ms at 1 Mbit/s
         counters = bench.supervisor.can.controller.counters
         assert counters.tec == 128 and counters.state is ErrorState.ERROR_PASSIVE
         kernel.run_until_ns(back_ns - 1)
