@@ -52,9 +52,9 @@ from canbench.plant.can.crc import classic_crc15 as classic_crc15
 
 NS_PER_S: Final = 1_000_000_000
 
-# Frame-level constants in bits. Error and overload frames are modelled without
-# superposition: one node's 6-bit flag; other nodes' flags can overlap it to up to
-# ERROR_FLAG_MAX_BITS (12) bits, see ERROR_FRAME_MAX_BITS for that worst case.
+# Frame-level constants in bits. One node's error flag is 6 bits; other nodes' flags overlap
+# it to up to ERROR_FLAG_MAX_BITS (12) bits (the wire works the superposition out bit by bit
+# in error_signalling.py); ERROR_FRAME_BITS is the shortest error frame, a log reader's bound.
 ERROR_FLAG_BITS: Final = 6
 ERROR_FLAG_MAX_BITS: Final = 12
 ERROR_DELIMITER_BITS: Final = 8
