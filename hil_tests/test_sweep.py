@@ -38,7 +38,13 @@ CLI = [sys.executable, "-m", "canbench.tools.cli"]
 
 
 def stable(row):
-    return {k: v for k, v in row.items() if k not in UNSTABLE}
+    """A row without what may differ, as canonical JSON text (NaN parameters compare equal)."""
+    return json.dumps({k: v for k, v in row.items() if k not in UNSTABLE}, sort_keys=True)
+
+
+def as_table_cells(row):
+    """A journal row as a table holds it: lists as JSON text."""
+    return {k: json.dumps(v) if isinstance(v, list) else v for k, v in row.items()}
 
 
 def cli(*argv):
@@ -141,7 +147,7 @@ def test_local_rows_equal_the_same_trials_run_one_by_one(tmp_path):
             RunOptions("gripper", duration_s=0.4, seed=trial.seed, params=trial.params)
         )
         expected = summary_fields(summary)
-        assert {k: row[k] for k in expected if k not in UNSTABLE} == stable(expected)
+        assert stable({k: row[k] for k in expected}) == stable(expected)
         assert row["param.object"] == trial.params["object"] and row["seed"] == trial.seed
 
 
@@ -326,3 +332,74 @@ def test_the_cli_reports_counts_and_writes_csv(tmp_path):
     assert [float(r["param.rate_hz"]) for r in rows[::2]] == pytest.approx([10.0, 100.0, 1000.0])
     assert all(math.isclose(float(r["sim_s"]), 0.2) for r in rows)
     assert json.loads((tmp_path / "s.jsonl").read_text().splitlines()[0])["build"]["version"]
+
+
+# -- Parquet and Dask (optional: pip install 'canbench[cluster]') ---------------------------
+def test_parquet_holds_the_rows_and_reruns_from_it(tmp_path):
+    pytest.importorskip("pyarrow")
+    out = tmp_path / "s.parquet"
+    sweep = Sweep("gripper", GRIPPER_SPACE, seeds=(2,), duration_s=0.3)
+    result = run_sweep(sweep, SerialExecutor(), out)
+    table = read_rows(out)
+    journal = sorted(result.rows, key=lambda r: r["trial"])
+    assert [stable(r) for r in table] == [stable(as_table_cells(r)) for r in journal]
+    again, fresh = tmp_path / "again.log", tmp_path / "fresh.log"
+    assert (
+        cli("run", "gripper", "--from-sweep", str(out), "--trial", "1", "--log", str(again))[0] == 0
+    )
+    argv = ["--set", "object=cube", "--seed", "2", "--duration", "0.3", "--log", str(fresh)]
+    assert cli("run", "gripper", *argv)[0] == 0
+    assert again.read_bytes() == fresh.read_bytes()
+
+
+@pytest.fixture(scope="module")
+def dask_cluster():
+    """One LocalCluster of two workers for the module's Dask tests (it takes seconds to start);
+    its workers find sweep_benches.py through PYTHONPATH."""
+    pytest.importorskip("distributed")
+    from canbench.tools.sweep.dask_executor import DaskExecutor
+
+    with pytest.MonkeyPatch.context() as patch:
+        path = os.pathsep.join(filter(None, [str(HERE), os.environ.get("PYTHONPATH")]))
+        patch.setenv("PYTHONPATH", path)
+        patch.syspath_prepend(str(HERE))
+        executor = DaskExecutor(workers=2, backstop_grace_s=0.5)
+        yield executor
+        executor.close()
+
+
+def test_a_dask_local_cluster_gives_the_same_rows_as_local(tmp_path, dask_cluster):
+    sweep = Sweep("gripper", GRIPPER_SPACE, seeds=(5, 6), duration_s=0.3)
+    local = run_sweep(sweep, LocalExecutor(2), tmp_path / "local.jsonl").rows
+    dask_rows = run_sweep(sweep, dask_cluster, tmp_path / "dask.jsonl").rows
+    assert dask_cluster.workers == 2
+    by_trial = {row["trial"]: stable(row) for row in local}
+    assert sorted(by_trial) == [0, 1, 2, 3]
+    assert {row["trial"]: stable(row) for row in dask_rows} == by_trial
+
+
+def test_dask_failures_are_rows_and_the_sweep_completes(tmp_path, dask_cluster):
+    sweep = trouble_sweep(["raise", "block", "none"], timeout_s=1.0)
+    rows = {row["trial"]: row for row in run_sweep(sweep, dask_cluster, tmp_path / "s.jsonl").rows}
+    assert rows[0]["status"] == "error" and "TroubleError" in rows[0]["error"]
+    assert Path(rows[0]["failed_log"]).is_file()
+    assert rows[1]["status"] == "died" and "budget" in rows[1]["error"]
+    assert rows[2]["status"] == "ok"
+
+
+def test_dask_workers_of_another_commit_are_refused(dask_cluster):
+    from canbench.tools.sweep.dask_executor import ExecutorError
+
+    own = {"version": "0.1.0", "core": "pure Python", "commit": "not-this-one"}
+    with pytest.raises(ExecutorError, match="refused: worker runs canbench commit"):
+        dask_cluster.check_workers(own)
+
+
+def test_an_unreachable_scheduler_is_one_line_and_exit_2(tmp_path, capsys):
+    pytest.importorskip("distributed")
+    code, _ = cli(
+        "sweep", "demo", "--executor", "dask://127.0.0.1:9", "--out", str(tmp_path / "s.csv")
+    )
+    err = capsys.readouterr().err
+    assert code == 2 and "cannot reach the Dask scheduler at 127.0.0.1:9" in err
+    assert err.count("\n") == 1 and not (tmp_path / "s.jsonl").exists()

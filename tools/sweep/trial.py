@@ -27,6 +27,9 @@ from canbench.tools.sweep.versions import build_identity, mismatch
 
 LOG_SUFFIX = ".log"  # candump text, what `canbench run --log x.log` writes
 EXIT_HUNG = 70  # a worker the watchdog ended: the pool or the nanny replaces it
+#: a process has one active simulated world (busdrivers.registry): trials in a worker with
+#: several threads take turns
+_ONE_AT_A_TIME = threading.Lock()
 
 
 class TrialTimeout(Exception):
@@ -70,7 +73,7 @@ def run_trial(
     if refused is not None:
         row = failure_row(trial, "refused", refused)
         return TrialOutcome({**row, **identity, "worker": worker_name()})
-    with tempfile.TemporaryDirectory(prefix="canbench-trial-") as scratch:
+    with _ONE_AT_A_TIME, tempfile.TemporaryDirectory(prefix="canbench-trial-") as scratch:
         log_path = Path(scratch, f"trial-{trial.trial}{LOG_SUFFIX}")
         with HangWatchdog(hang_exit_s):
             outcome = _run(trial, log_path)
