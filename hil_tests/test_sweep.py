@@ -403,3 +403,54 @@ def test_an_unreachable_scheduler_is_one_line_and_exit_2(tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2 and "cannot reach the Dask scheduler at 127.0.0.1:9" in err
     assert err.count("\n") == 1 and not (tmp_path / "s.jsonl").exists()
+
+
+# -- the plot ----------------------------------------------------------------------------------
+def test_plot_axes_keep_few_values_and_bin_many():
+    from canbench.tools.sweep.plot import axis_labels
+
+    assert axis_labels(["cube", "sphere", "cube"]) == (["cube", "sphere"], [0, 1, 0])
+    assert axis_labels([0.5, 0.1, 0.5]) == (["0.1", "0.5"], [1, 0, 1])
+    labels, index = axis_labels([i / 99 for i in range(100)])
+    assert len(labels) == 8 and index[0] == 0 and index[-1] == 7
+    assert sorted(index) == index
+
+
+def test_failure_reasons_name_the_status_or_the_false_outcome():
+    from canbench.tools.sweep.plot import default_success_field, failure_reason
+
+    rows = [
+        {"status": "ok", "result.grasped": True, "result.dropped": False},
+        {"status": "ok", "result.grasped": False, "result.dropped": False},
+        {"status": "died", "error": "worker died (exit code 3) on each of 2 tries"},
+    ]
+    assert default_success_field(rows) == "result.grasped"
+    reasons = [failure_reason(row, "result.grasped") for row in rows]
+    assert reasons == [None, "grasped false", "died: worker died"]
+
+
+def test_the_cli_plots_a_map_with_failure_reasons(tmp_path, trouble_path):
+    plot = tmp_path / "map.png"
+    code, text = cli(
+        "sweep", TROUBLE, "--grid", "trouble=none,raise", "--range", "rate_hz=100:200:2",
+        "--duration", "0.2", "--executor", "serial", "--out", str(tmp_path / "s.jsonl"),
+        "--plot", str(plot),
+    )  # fmt: skip
+    assert code == 0 and "plot" in text
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    metric = tmp_path / "metric.png"
+    code, _ = cli(
+        "sweep", "demo", "--range", "rate_hz=100:300:3", "--seeds", "0-1", "--duration", "0.2",
+        "--executor", "serial", "--out", str(tmp_path / "m.jsonl"), "--plot", str(metric),
+        "--metric", "result.echoes",
+    )  # fmt: skip
+    assert code == 0 and metric.is_file()
+
+
+def test_a_plot_of_a_field_no_row_has_is_one_line(tmp_path, capsys):
+    code, _ = cli(
+        "sweep", "demo", "--duration", "0.1", "--executor", "serial",
+        "--out", str(tmp_path / "s.jsonl"), "--plot", str(tmp_path / "p.png"), "--metric", "nope",
+    )  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 2 and "no row has a number in 'nope'" in err and err.count("\n") == 1

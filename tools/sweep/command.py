@@ -30,6 +30,7 @@ from canbench.tools.sweep.executors import (
     SerialExecutor,
 )
 from canbench.tools.sweep.journal import JournalError, failed_logs_folder, trial_row
+from canbench.tools.sweep.plot import PlotError
 from canbench.tools.sweep.space import Space, SpaceError, parse_grid, parse_range, parse_sample
 from canbench.tools.sweep.space import parse_seeds as _parse_seeds
 
@@ -44,7 +45,7 @@ class SweepError(ValueError):
 
 
 #: the errors tools/cli.py reports as one line with exit code 2
-SWEEP_ERRORS = (SweepError, SpaceError, JournalError, ExecutorError)
+SWEEP_ERRORS = (SweepError, SpaceError, JournalError, ExecutorError, PlotError)
 
 
 def _spec(parse: Any) -> Any:
@@ -123,6 +124,12 @@ def add_sweep_command(commands: Any, key_value: Any) -> None:
     runs.add_argument("--out", type=Path, required=True, metavar="FILE",
                       help=".jsonl journal, or .csv / .parquet beside it")  # fmt: skip
     runs.add_argument("--resume", action="store_true", help="run only what the journal lacks")
+    plots = sweep.add_argument_group("plot")
+    plots.add_argument("--plot", type=Path, metavar="FILE.png", help="outcome over the space")
+    plots.add_argument("--success", metavar="FIELD",
+                       help="boolean column that counts as success (default: result.grasped, "
+                       "else the first boolean result)")  # fmt: skip
+    plots.add_argument("--metric", metavar="FIELD", help="plot this numeric column instead")
     runs.add_argument(
         "--progress", action=argparse.BooleanOptionalAction, default=None,
         help="progress line on stderr (default: when stderr is a terminal)",
@@ -168,6 +175,8 @@ def make_executor(name: str, workers: int | None) -> Executor:
 def cmd_sweep(args: argparse.Namespace, out: TextIO) -> int:
     sweep = sweep_from_args(args)
     sweep.trials()  # a bad space or parameter fails before any worker starts
+    if args.plot is not None and not args.plot.resolve().parent.is_dir():
+        raise SweepError(f"cannot write plot {args.plot}: no folder {args.plot.resolve().parent}")
     show = sys.stderr.isatty() if args.progress is None else args.progress
     line = ProgressLine(sys.stderr) if show else None
     executor = make_executor(args.executor, args.workers)
@@ -186,7 +195,17 @@ def cmd_sweep(args: argparse.Namespace, out: TextIO) -> int:
     if line is not None:
         line.finish()
     out.write(format_result(result, args.out, executor) + "\n")
+    if args.plot is not None:
+        draw(result, sweep, args)
+        out.write(f"plot      {args.plot}\n")
     return EXIT_OK
+
+
+def draw(result: SweepResult, sweep: Sweep, args: argparse.Namespace) -> None:
+    from canbench.tools.sweep.plot import default_success_field, plot_sweep
+
+    success = args.success or default_success_field(result.rows)
+    plot_sweep(result.rows, sweep.space.names, args.plot, success=success, metric=args.metric)
 
 
 def format_result(result: SweepResult, out: Path, executor: Executor) -> str:
