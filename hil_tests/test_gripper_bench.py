@@ -203,7 +203,7 @@ def test_grasp_failures_name_each_broken_check(change, reason):
 def test_grasp_survey_runs_cases_and_exits_nonzero_on_a_failure(capsys):
     from canbench.tools.benchmarks.grasp_survey import main
 
-    one_case = ["--seeds", "1", "--objects", "sphere", "--poses", "inside", "--jobs", "1"]
+    one_case = ["--seeds", "0", "--objects", "sphere", "--poses", "inside", "--executor", "serial"]
     assert main(one_case) == 0
     assert "sphere   inside     1/1" in capsys.readouterr().out
     # an object far beyond the rollers' reach is never grasped: the survey says so
@@ -219,7 +219,7 @@ def test_grasp_survey_refuses_a_bad_setting_with_a_message(setting, capsys):
     from canbench.tools.benchmarks.grasp_survey import main
 
     with pytest.raises(SystemExit) as exit_info:
-        main(["--seeds", "1", "--objects", "sphere", "--poses", "inside", "--set", setting])
+        main(["--seeds", "0", "--objects", "sphere", "--poses", "inside", "--set", setting])
     assert exit_info.value.code == 2
     err = capsys.readouterr().err
     assert "error:" in err and "Traceback" not in err

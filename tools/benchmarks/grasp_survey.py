@@ -1,28 +1,33 @@
 """Grasp survey: the gripper bench over objects x poses x seeds, judged as the HIL tests judge.
 
 The HIL tests run one seed per case; a model change (solver rate, iterations, a firmware gain)
-should also hold over many seeds, since each seed draws other sensor noise. This runs every
-case on a process pool and prints, per object and pose, how many seeds ended in a firm grasp
-that passes every check of `grasp_failures`, with the range of times to the firm grasp.
+should also hold over many seeds, since each seed draws other sensor noise. The survey is a
+sweep (`canbench.tools.sweep`) of the gripper over object x pose and the seeds, on any of its
+executors; it prints, per object and pose, how many seeds ended in a firm grasp that passes
+every check of `grasp_failures`, with the range of times to the firm grasp. Seed ranges are
+inclusive, as everywhere: `--seeds 10-59` is fifty seeds, 500 grasps.
 
-    python -m canbench.tools.benchmarks.grasp_survey --seeds 10-60
-    python -m canbench.tools.benchmarks.grasp_survey --seeds 0-10 --set plant_rate_hz=1000
+    python -m canbench.tools.benchmarks.grasp_survey --seeds 10-59
+    python -m canbench.tools.benchmarks.grasp_survey --seeds 0-9 --set plant_rate_hz=1000
+    python -m canbench.tools.benchmarks.grasp_survey --seeds 10-109 --executor dask://HOST:8786
 
-Exit status 1 if any case failed.
+Exit status 1 if any case failed, 2 on bad options.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import sys
+import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 from typing import Any
 
 from canbench.tools.cli import key_value
-from canbench.tools.runner import RunOptions, run_scenario
 from canbench.tools.scenario import ScenarioError
+from canbench.tools.sweep import Grid, Space, Sweep, run_sweep
+from canbench.tools.sweep.command import SWEEP_ERRORS, make_executor
+from canbench.tools.sweep.space import SpaceError, parse_seeds
 
 OBJECTS = ("sphere", "poly12", "poly16", "cube", "bar")
 POSES = ("inside", "outside")
@@ -75,66 +80,98 @@ def grasp_failures(result: dict[str, Any], pose: str) -> list[str]:
     return why
 
 
-def run_case(case: tuple[str, str, int, dict[str, str]]) -> tuple[list[str], float | None]:
-    obj, pose, seed, extra = case
-    summary = run_scenario(
-        RunOptions(
-            "gripper",
-            duration_s=DURATION_S,
-            seed=seed,
-            params={**extra, "object": obj, "pose": pose},
-        )
-    )
-    result = summary["result"]
-    return grasp_failures(result, pose), result["time_to_firm_grasp_s"]
+def survey(objects: tuple[str, ...], poses: tuple[str, ...], seeds: tuple[int, ...],
+           extra: dict[str, str]) -> Sweep:  # fmt: skip
+    """The survey as a sweep: every object in every pose, with each seed."""
+    space = Space(grids=(Grid("object", objects), Grid("pose", poses)))
+    return Sweep("gripper", space, seeds=seeds, fixed=extra, duration_s=DURATION_S)
 
 
-def _seeds(text: str) -> range:
-    start, sep, stop = text.partition("-")
+def row_result(row: dict[str, Any]) -> dict[str, Any]:
+    """The bench's result dict back from a row's flat `result.*` columns."""
+    result: dict[str, Any] = {}
+    for key, value in row.items():
+        if not key.startswith("result."):
+            continue
+        *path, leaf = key.split(".")[1:]
+        target = result
+        for part in path:
+            target = target.setdefault(part, {})
+        target[leaf] = value
+    return result
+
+
+def judge(row: dict[str, Any]) -> list[str]:
+    """Why a survey row is not a good grasp (empty: it is one)."""
+    if row["status"] != "ok":
+        return [f"{row['status']}: {row['error']}"]
+    return grasp_failures(row_result(row), row["param.pose"])
+
+
+def _seeds(text: str) -> tuple[int, ...]:
     try:
-        return range(int(start), int(stop)) if sep else range(int(start))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected N or FIRST-END, got {text!r}") from None
+        return parse_seeds(text)
+    except SpaceError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=_seeds, default=range(10), help="N or FIRST-END")
+    parser.add_argument("--seeds", type=_seeds, default=tuple(range(10)), help="0-9, 10-59, ...")
     parser.add_argument("--objects", default=",".join(OBJECTS))
     parser.add_argument("--poses", default=",".join(POSES))
     parser.add_argument("--set", dest="params", type=key_value, action="append", default=[])
-    parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--executor", default="local", help="local, serial, dask, dask://H:P")
+    parser.add_argument("--workers", type=int, help="parallel trials (default: cores)")
+    parser.add_argument("--out", type=Path, help="keep the sweep's rows (.jsonl/.csv/.parquet)")
     args = parser.parse_args(argv)
     extra = dict(args.params)
     if {"object", "pose"} & extra.keys():
         parser.error("the survey sets object and pose itself: use --objects and --poses")
-    groups = [(o, p) for o in args.objects.split(",") for p in args.poses.split(",")]
-    unknown = {o for o, _ in groups} - set(OBJECTS) | {p for _, p in groups} - set(POSES)
+    objects, poses = tuple(args.objects.split(",")), tuple(args.poses.split(","))
+    unknown = set(objects) - set(OBJECTS) | set(poses) - set(POSES)
     if unknown:
         parser.error(f"unknown object or pose: {', '.join(sorted(unknown))}")
-    cases = [(o, p, seed, extra) for o, p in groups for seed in args.seeds]
+    sweep = survey(objects, poses, args.seeds, extra)
     start = time.perf_counter()
     try:
-        with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-            outcomes = list(pool.map(run_case, cases))
-    except ScenarioError as exc:  # a bad --set: the first case says so for all of them
+        sweep.trials()  # a bad --set fails here, before any worker starts
+        rows = _run(sweep, args.executor, args.workers, args.out)
+    except (ScenarioError, *SWEEP_ERRORS) as exc:
         parser.error(str(exc))
-    passed = 0
-    rows: dict[tuple[str, str], list[float]] = {group: [] for group in groups}
-    for (obj, pose, seed, _), (why, firm_s) in zip(cases, outcomes, strict=True):
-        if why:
-            print(f"FAIL {obj} {pose} seed {seed}: {'; '.join(why)}")
-            continue
-        passed += 1
-        rows[(obj, pose)].append(firm_s)
-    print(f"{'object':8} {'pose':8} {'firm':>7}  time to firm (s)")
-    for (obj, pose), times in rows.items():
-        span = f"{min(times):.2f}-{max(times):.2f}" if times else "-"
-        print(f"{obj:8} {pose:8} {len(times):>3}/{len(args.seeds):<3}  {span}")
+    report(rows, objects, poses, len(args.seeds))
+    passed = sum(not judge(row) for row in rows)
     wall_s = time.perf_counter() - start
     settings = ", ".join(f"{key}={value}" for key, value in extra.items()) or "defaults"
-    print(f"total {passed}/{len(cases)} ({settings}; {wall_s:.0f} s wall)")
-    return 0 if passed == len(cases) else 1
+    print(f"total {passed}/{len(rows)} ({settings}; {wall_s:.0f} s wall)")
+    return 0 if passed == len(rows) else 1
+
+
+def _run(sweep: Sweep, executor_name: str, workers: int | None, out: Path | None) -> list[dict]:
+    executor = make_executor(executor_name, workers)
+    try:
+        if out is not None:
+            return run_sweep(sweep, executor, out).rows
+        with tempfile.TemporaryDirectory(prefix="grasp-survey-") as folder:
+            return run_sweep(sweep, executor, Path(folder, "survey.jsonl")).rows
+    finally:
+        executor.close()
+
+
+def report(rows: list[dict[str, Any]], objects: tuple[str, ...], poses: tuple[str, ...],
+           seeds: int) -> None:  # fmt: skip
+    groups: dict[tuple[str, str], list[float]] = {(o, p): [] for o in objects for p in poses}
+    for row in sorted(rows, key=lambda r: r["trial"]):
+        obj, pose = row["param.object"], row["param.pose"]
+        why = judge(row)
+        if why:
+            print(f"FAIL {obj} {pose} seed {row['seed']}: {'; '.join(why)}")
+            continue
+        groups[(obj, pose)].append(row["result.time_to_firm_grasp_s"])
+    print(f"{'object':8} {'pose':8} {'firm':>7}  time to firm (s)")
+    for (obj, pose), times in groups.items():
+        span = f"{min(times):.2f}-{max(times):.2f}" if times else "-"
+        print(f"{obj:8} {pose:8} {len(times):>3}/{seeds:<3}  {span}")
 
 
 if __name__ == "__main__":

@@ -157,6 +157,11 @@ def sweep_from_args(args: argparse.Namespace) -> Sweep:
 
 
 def make_executor(name: str, workers: int | None) -> Executor:
+    """The executor a name (as `--executor` takes it) stands for; Dask connects here."""
+    try:
+        _executor(name)
+    except argparse.ArgumentTypeError as exc:
+        raise SweepError(str(exc)) from None
     if name == "serial":
         return SerialExecutor()
     if name == "local":
