@@ -61,6 +61,20 @@ def trouble_path(monkeypatch):
     )
 
 
+@pytest.fixture
+def local_pool():
+    """Local pools for a test, closed after it (a pool keeps its workers between sweeps)."""
+    made = []
+
+    def make(workers, **kwargs):
+        made.append(LocalExecutor(workers, **kwargs))
+        return made[-1]
+
+    yield make
+    for pool in made:
+        pool.close()
+
+
 # -- the space ---------------------------------------------------------------------------------
 def test_ranges_and_seed_lists_are_inclusive():
     assert parse_seeds("0-9") == tuple(range(10))
@@ -137,9 +151,9 @@ def test_bad_names_and_values_fail_before_any_trial():
 GRIPPER_SPACE = Space(grids=(Grid("object", ("sphere", "cube")),))
 
 
-def test_local_rows_equal_the_same_trials_run_one_by_one(tmp_path):
+def test_local_rows_equal_the_same_trials_run_one_by_one(tmp_path, local_pool):
     sweep = Sweep("gripper", GRIPPER_SPACE, seeds=(0, 1), duration_s=0.4)
-    result = run_sweep(sweep, LocalExecutor(workers=2), tmp_path / "s.jsonl")
+    result = run_sweep(sweep, local_pool(2), tmp_path / "s.jsonl")
     rows = sorted(result.rows, key=lambda row: row["trial"])
     assert [row["status"] for row in rows] == ["ok"] * 4
     for row, trial in zip(rows, sweep.trials(), strict=True):
@@ -151,10 +165,13 @@ def test_local_rows_equal_the_same_trials_run_one_by_one(tmp_path):
         assert row["param.object"] == trial.params["object"] and row["seed"] == trial.seed
 
 
-def test_serial_and_local_give_the_same_rows(tmp_path):
+def test_serial_and_local_give_the_same_rows(tmp_path, local_pool):
     sweep = Sweep("demo", Space(grids=(Range("rate_hz", 50.0, 400.0, 3),)), seeds=(0, 1))
     serial = run_sweep(sweep, SerialExecutor(), tmp_path / "a.jsonl").rows
-    local = run_sweep(sweep, LocalExecutor(workers=2), tmp_path / "b.jsonl").rows
+    pool = local_pool(2)
+    local = run_sweep(sweep, pool, tmp_path / "b.jsonl").rows
+    again = run_sweep(sweep, pool, tmp_path / "c.jsonl").rows  # the pool's workers, kept
+    assert sorted(map(stable, again)) == sorted(map(stable, local))
     by_trial = {row["trial"]: stable(row) for row in local}
     assert [stable(row) for row in serial] == [by_trial[i] for i in range(6)]
 
@@ -187,10 +204,8 @@ def trouble_sweep(troubles, **kwargs):
     return Sweep(TROUBLE, space, duration_s=kwargs.pop("duration_s", 0.5), **kwargs)
 
 
-def test_a_trial_that_raises_is_a_failure_row_with_its_log(tmp_path, trouble_path):
-    result = run_sweep(
-        trouble_sweep(["none", "raise", "none"]), LocalExecutor(2), tmp_path / "s.csv"
-    )
+def test_a_trial_that_raises_is_a_failure_row_with_its_log(tmp_path, trouble_path, local_pool):
+    result = run_sweep(trouble_sweep(["none", "raise", "none"]), local_pool(2), tmp_path / "s.csv")
     rows = sorted(result.rows, key=lambda row: row["trial"])
     assert [row["status"] for row in rows] == ["ok", "error", "ok"]
     assert rows[1]["error"].startswith("TroubleError: trouble at 0.100 s")
@@ -207,18 +222,18 @@ def test_a_trial_over_its_budget_stops_cooperatively(tmp_path, trouble_path):
 
 
 def test_a_hanging_trial_is_ended_by_a_worker_restart_and_the_sweep_completes(
-    tmp_path, trouble_path
+    tmp_path, trouble_path, local_pool
 ):
     sweep = trouble_sweep(["block", "none", "none"], timeout_s=1.0)
     start = time.monotonic()
-    rows = run_sweep(sweep, LocalExecutor(2, backstop_grace_s=0.5), tmp_path / "s.jsonl").rows
+    rows = run_sweep(sweep, local_pool(2, backstop_grace_s=0.5), tmp_path / "s.jsonl").rows
     assert time.monotonic() - start < 60
     by_trial = {row["trial"]: row for row in rows}
     assert by_trial[0]["status"] == "timeout" and "worker restarted" in by_trial[0]["error"]
     assert [by_trial[i]["status"] for i in (1, 2)] == ["ok", "ok"]
 
 
-def test_a_dead_worker_is_retried_once_then_recorded(tmp_path, trouble_path):
+def test_a_dead_worker_is_retried_once_then_recorded(tmp_path, trouble_path, local_pool):
     marker = tmp_path / "died-once"
     sweep = Sweep(
         TROUBLE,
@@ -226,9 +241,7 @@ def test_a_dead_worker_is_retried_once_then_recorded(tmp_path, trouble_path):
         fixed={"marker": str(marker)},
         duration_s=0.5,
     )
-    rows = {
-        row["trial"]: row for row in run_sweep(sweep, LocalExecutor(2), tmp_path / "s.jsonl").rows
-    }
+    rows = {row["trial"]: row for row in run_sweep(sweep, local_pool(2), tmp_path / "s.jsonl").rows}
     assert marker.exists() and rows[0]["status"] == "ok"
     assert rows[1]["status"] == "died" and "exit code 3" in rows[1]["error"]
 
@@ -368,9 +381,9 @@ def dask_cluster():
         executor.close()
 
 
-def test_a_dask_local_cluster_gives_the_same_rows_as_local(tmp_path, dask_cluster):
+def test_a_dask_local_cluster_gives_the_same_rows_as_local(tmp_path, dask_cluster, local_pool):
     sweep = Sweep("gripper", GRIPPER_SPACE, seeds=(5, 6), duration_s=0.3)
-    local = run_sweep(sweep, LocalExecutor(2), tmp_path / "local.jsonl").rows
+    local = run_sweep(sweep, local_pool(2), tmp_path / "local.jsonl").rows
     dask_rows = run_sweep(sweep, dask_cluster, tmp_path / "dask.jsonl").rows
     assert dask_cluster.workers == 2
     by_trial = {row["trial"]: stable(row) for row in local}

@@ -14,6 +14,7 @@ import contextlib
 import multiprocessing
 import os
 import signal
+import sys
 import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
@@ -30,6 +31,8 @@ Finished = Callable[[TrialOutcome], None]
 #: check comes at the next slice of virtual time, which on a slow bench may take a moment
 BACKSTOP_GRACE_S = 5.0
 READY = "ready"  # a worker's first message
+#: what the fork server imports once for every worker: the trial and the heaviest bench
+PRELOAD = ("canbench.tools.sweep.trial", "canbench.tools.benches.gripper")
 DEFAULT_RETRIES = 1  # a trial whose worker died runs once more, on a fresh worker
 
 
@@ -54,6 +57,12 @@ class Executor:
 
     def close(self) -> None:
         return None
+
+    def __enter__(self) -> Executor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 class SerialExecutor(Executor):
@@ -87,7 +96,10 @@ class _Slot:
 
 
 class LocalExecutor(Executor):
-    """A pool of `workers` spawned processes (default: one per core)."""
+    """A pool of `workers` processes (default: one per core), kept from one `run` to the next
+    until `close`. Workers fork from a server process that imported the trial's code once
+    (multiprocessing's forkserver), so starting or replacing one costs no imports, and none
+    inherits this process's threads; each takes this process's `sys.path`."""
 
     name = "local"
 
@@ -100,7 +112,7 @@ class LocalExecutor(Executor):
         self.workers = max(1, workers or os.cpu_count() or 1)
         self.retries = retries
         self.backstop_grace_s = backstop_grace_s
-        self._context = multiprocessing.get_context("spawn")
+        self._context = multiprocessing.get_context("forkserver")
         self._slots: list[_Slot] = []
 
     def run(
@@ -123,16 +135,21 @@ class LocalExecutor(Executor):
                         self._assign(slot, trial, expected)
                         started(trial)
                 self._wait(pending, attempts, finished, scenario)
-        finally:
+        except BaseException:  # Ctrl-C, a worker that cannot start: no worker outlives it
             self.close()
+            raise
 
     def _busy(self) -> list[_Slot]:
         return [slot for slot in self._slots if slot.trial is not None]
 
     def _spawn(self, scenario: str | None) -> _Slot:
+        self._context.set_forkserver_preload(list(PRELOAD))  # used when the server starts
         parent, child = self._context.Pipe()
         process = self._context.Process(
-            target=_worker_main, args=(child, scenario), name="canbench-sweep-worker", daemon=True
+            target=_worker_main,
+            args=(child, scenario, list(sys.path)),
+            name="canbench-sweep-worker",
+            daemon=True,
         )
         process.start()
         child.close()
@@ -225,9 +242,10 @@ def _end(slot: _Slot) -> None:
     slot.conn.close()
 
 
-def _worker_main(conn: Connection, scenario: str | None) -> None:
+def _worker_main(conn: Connection, scenario: str | None, path: list[str]) -> None:
     """A worker: its own process group, so a Ctrl-C at the terminal reaches only the sweep
     (which ends the workers itself); imports the scenario once, then runs what it is sent."""
+    sys.path[:] = path
     os.setpgrp()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if scenario is not None:
