@@ -94,7 +94,9 @@ def add_sweep_command(commands: Any, key_value: Any) -> None:
         description=__doc__.split("\n\n")[1],
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    sweep.add_argument("scenario", metavar="SCENARIO")
+    sweep.add_argument(
+        "scenario", metavar="SCENARIO", help="a name (see `canbench list`) or package.module:Class"
+    )
     space = sweep.add_argument_group("parameter space (product of the axes, or --zip)")
     space.add_argument("--grid", type=_spec(parse_grid), action="append", default=[],
                        metavar="K=a,b,...", help="these values")  # fmt: skip

@@ -143,6 +143,9 @@ def _local_cluster(workers: int) -> Any:
 
 def _connect(address: str) -> Any:
     try:
-        return distributed.Client(f"tcp://{address}", timeout=CONNECT_TIMEOUT_S)
+        # through the scheduler only, so one SSH tunnel to its port is enough
+        return distributed.Client(
+            f"tcp://{address}", timeout=CONNECT_TIMEOUT_S, direct_to_workers=False
+        )
     except (OSError, TimeoutError) as exc:
         raise ExecutorError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
