@@ -12,7 +12,6 @@ import importlib.metadata
 import subprocess
 from pathlib import Path
 
-import canbench.tools
 from canbench.tools.build_info import core_build
 
 UNKNOWN = "unknown"
@@ -32,12 +31,14 @@ def git_commit() -> str:
     """The commit of the sources this process imported, `+dirty` if they differ from it.
 
     Known only where canbench runs from a git checkout (an editable install); an installed
-    wheel says `unknown`.
+    copy says `unknown`, even inside a checkout's folder (a `.venv` there): its files are not
+    the tracked ones.
     """
-    folder = Path(canbench.tools.__file__).resolve().parent
+    here = Path(__file__).resolve()
     try:
-        head = _git(folder, "rev-parse", "HEAD")
-        dirty = _git(folder, "status", "--porcelain", "--untracked-files=no")
+        _git(here.parent, "ls-files", "--error-unmatch", here.name)
+        head = _git(here.parent, "rev-parse", "HEAD")
+        dirty = _git(here.parent, "status", "--porcelain", "--untracked-files=no")
     except (OSError, subprocess.SubprocessError):
         return UNKNOWN
     return head + ("+dirty" if dirty else "")
