@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from canbench.tools.runner import RunOptions, run_scenario
+from canbench.tools.runner import ProgressCallback, RunOptions, run_scenario
 from canbench.tools.sweep.definition import Trial
 from canbench.tools.sweep.versions import build_identity, mismatch
 
@@ -104,7 +104,7 @@ def _run(trial: Trial, log_path: Path) -> TrialOutcome:
     return TrialOutcome(row)
 
 
-def _budget(timeout_s: float | None, wall_start: float) -> Any:
+def _budget(timeout_s: float | None, wall_start: float) -> ProgressCallback | None:
     if timeout_s is None:
         return None
 
