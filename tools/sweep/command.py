@@ -21,7 +21,7 @@ from typing import Any, TextIO
 
 from canbench.tools.scenarios import load_scenario
 from canbench.tools.sweep.definition import Sweep
-from canbench.tools.sweep.driver import Progress, SweepResult, run_sweep
+from canbench.tools.sweep.driver import Progress, SweepResult, check_output, run_sweep
 from canbench.tools.sweep.executors import (
     EXECUTORS,
     Executor,
@@ -29,7 +29,7 @@ from canbench.tools.sweep.executors import (
     LocalExecutor,
     SerialExecutor,
 )
-from canbench.tools.sweep.journal import JournalError, failed_logs_folder, trial_row
+from canbench.tools.sweep.journal import JournalError, failed_logs_folder, journal_path, trial_row
 from canbench.tools.sweep.plot import PlotError
 from canbench.tools.sweep.space import Space, SpaceError, parse_grid, parse_range, parse_sample
 from canbench.tools.sweep.space import parse_seeds as _parse_seeds
@@ -184,6 +184,7 @@ def cmd_sweep(args: argparse.Namespace, out: TextIO) -> int:
     sweep.trials()  # a bad space or parameter fails before any worker starts
     if args.plot is not None and not args.plot.resolve().parent.is_dir():
         raise SweepError(f"cannot write plot {args.plot}: no folder {args.plot.resolve().parent}")
+    check_output(args.out, args.resume)  # before a cluster starts
     show = sys.stderr.isatty() if args.progress is None else args.progress
     line = ProgressLine(sys.stderr) if show else None
     executor = make_executor(args.executor, args.workers)
@@ -193,7 +194,7 @@ def cmd_sweep(args: argparse.Namespace, out: TextIO) -> int:
         if line is not None:
             line.finish()
         sys.stderr.write(
-            f"canbench: sweep interrupted; finished rows are in the journal beside {args.out}, "
+            f"canbench: sweep interrupted; finished rows are in {journal_path(args.out)}, "
             "--resume runs the rest\n"
         )
         return EXIT_SIGINT
@@ -201,10 +202,9 @@ def cmd_sweep(args: argparse.Namespace, out: TextIO) -> int:
         executor.close()
     if line is not None:
         line.finish()
-    out.write(format_result(result, args.out, executor) + "\n")
     if args.plot is not None:
         draw(result, sweep, args)
-        out.write(f"plot      {args.plot}\n")
+    out.write(format_result(result, args.out, executor, args.plot) + "\n")
     return EXIT_OK
 
 
@@ -215,7 +215,9 @@ def draw(result: SweepResult, sweep: Sweep, args: argparse.Namespace) -> None:
     plot_sweep(result.rows, sweep.space.names, args.plot, success=success, metric=args.metric)
 
 
-def format_result(result: SweepResult, out: Path, executor: Executor) -> str:
+def format_result(
+    result: SweepResult, out: Path, executor: Executor, plot: Path | None = None
+) -> str:
     state = result.progress
     statuses: dict[str, int] = {}
     for row in result.rows:
@@ -232,6 +234,8 @@ def format_result(result: SweepResult, out: Path, executor: Executor) -> str:
     lines += [("table", str(path)) for path in result.tables]
     if any(row.get("failed_log") for row in result.rows):
         lines.append(("failed logs", str(failed_logs_folder(out))))
+    if plot is not None:
+        lines.append(("plot", str(plot)))
     width = max(len(key) for key, _ in lines)
     return "\n".join(f"{key:<{width}}  {value}" for key, value in lines)
 

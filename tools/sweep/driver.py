@@ -63,9 +63,14 @@ class SweepResult:
     tables: list[Path]
 
 
-def check_output(out: Path) -> None:
-    """Fail before any trial on an output that cannot be written."""
-    journal_path(out)
+def check_output(out: Path, resume: bool = False) -> None:
+    """Fail before any trial (or any worker) on an output that cannot be written, a journal
+    that would be overwritten, or one to resume that is not there."""
+    journal = journal_path(out)
+    if resume and not journal.is_file():
+        raise JournalError(f"nothing to resume: no journal {journal}")
+    if not resume and journal.exists():
+        raise JournalError(f"{journal} exists: use --resume to continue it, or another --out")
     if not out.resolve().parent.is_dir():
         raise JournalError(f"cannot write {out}: no folder {out.resolve().parent}")
     if out.suffix.lower() == ".parquet":
@@ -85,7 +90,7 @@ def run_sweep(
     resume: bool = False,
     progress: ProgressCallback | None = None,
 ) -> SweepResult:
-    check_output(out)
+    check_output(out, resume)
     trials = sweep.trials()  # bad names and values fail here, before the journal is made
     build = build_identity()
     path = journal_path(out)

@@ -48,9 +48,7 @@ class Journal:
 
     @classmethod
     def create(cls, path: Path, definition: Mapping[str, Any], build: Mapping[str, str]) -> Journal:
-        if path.exists():
-            raise JournalError(f"{path} exists: use --resume to continue it, or another --out")
-        stream = _open(path, "x")
+        stream = _open(path, "x")  # an existing journal fails here: never overwritten
         header = {"format": FORMAT, "definition": definition, "build": build}
         stream.write(json.dumps(header) + "\n")
         stream.flush()
