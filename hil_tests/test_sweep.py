@@ -264,6 +264,8 @@ def test_the_journal_refuses_to_be_overwritten_or_mixed(tmp_path):
     assert code == 2
     header, rows, _ = read_journal(out)
     assert header["definition"]["seeds"] == [0, 1] and len(rows) == 2
+    code, _ = cli("sweep", "demo", "--out", str(tmp_path / "none.jsonl"), "--resume")
+    assert code == 2 and not (tmp_path / "none.jsonl").exists()
 
 
 def test_resume_cuts_a_torn_line_and_runs_only_the_missing_trials(tmp_path):
