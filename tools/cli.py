@@ -44,6 +44,7 @@ from canbench.tools.log_stats import (
     log_stats,
     parse_pair,
 )
+from canbench.tools.planning.cli import PlanError, add_plan_command
 from canbench.tools.recorder import LogWriteError, WireRecorder
 from canbench.tools.replay import LogReadError, LogReplayer
 from canbench.tools.scenario import ScenarioError
@@ -83,6 +84,7 @@ USER_ERRORS = (
     LogStatsError,
     DbcError,
     *SWEEP_ERRORS,
+    PlanError,
 )
 
 
@@ -227,6 +229,7 @@ def build_parser() -> argparse.ArgumentParser:
     _realtime_options(replay)
     replay.set_defaults(handler=cmd_replay)
     add_sweep_command(commands, key_value)
+    add_plan_command(commands)
     return parser
 
 
