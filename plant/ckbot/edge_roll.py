@@ -1,37 +1,49 @@
-"""Edge-rolling mobile manipulator (seed 000, section VI-B): base, steering arm, rolling object.
+"""Edge-rolling mobile manipulator (seed 000, s.VI-B): base, steering arm, rolling object.
 
-Kinematic plant. Inputs each step: wheel speeds of M1 (left) and M2 (right) in rad/s, positive
-driving that side forward (a mirrored wheel module's sign is the bench's business), and the
-steering arm angle of M3 in rad, positive counter-clockwise seen from above.
+Kinematic, quasi-static plant (s.III: "highly overdamped", momentum negligible). Inputs each
+step: wheel speeds of M1 (left) and M2 (right) in rad/s, positive driving that side forward,
+and the steering arm angle alpha of M3 in rad, positive counter-clockwise seen from above.
+Frames: world x, y on the floor, headings counter-clockwise from +x. There is no term here
+that the paper's kinematics and contact model do not give: no pull of h toward h0.
 
-Frames: world x, y on the floor, heading psi counter-clockwise from +x.
+Base (differential drive, wheel radius r_w, track W):
+    v = r_w (w_L + w_R) / 2,   psi_b' = r_w (w_R - w_L) / W              (exact arcs)
 
-Base (differential drive, wheel radius r, track W):
-    v = r (w_L + w_R) / 2,   psi_dot = r (w_R - w_L) / W            (integrated as exact arcs)
+Object heading (s.VI-B, fig. 10(b)). The effector grasps the object in torque closure (s.V-A),
+so the object's heading turns with the effector, psi_e = psi_b + alpha, apart from a
+misalignment delta = delta0 + n(s): a fixed initial error plus floor/contact heading noise n,
+an Ornstein-Uhlenbeck process in the distance rolled s (std sigma, correlation length l_n).
+    psi_o = psi_b + gamma,   gamma = alpha + delta
 
-Object heading. The effector points along psi_e = psi_b + alpha. The object rolls on its edge
-with heading psi_o = psi_e + delta: it turns with the effector, apart from a misalignment
-delta = delta0 + n(s), a fixed initial error plus floor/contact heading noise n, an
-Ornstein-Uhlenbeck process in the distance rolled s (std sigma, correlation length l_n).
-    gamma = psi_o - psi_b = alpha + delta
+Axial slide (s.VI-B "helical path"; s.V-A: no closure along the axis). The ground contact G
+rolls along psi_o and does not slip sideways (mu_G holds it, s.V-A); the effector point E,
+carried by the base, moves with velocity v_E. The component of v_E across the rolling line,
+l_o = (-sin psi_o, cos psi_o), is horizontal and along the ground projection of the axis; the
+effector slides along the axis by its component cos(theta) there:
+    dh/dt = cos(theta) (v_E . l_o)
+E sits at arm reach (x_e forward, y_e left) from M3's vertical axis at the base centre,
+rotated by psi_b + alpha, so
+    v_E = v t_b + (psi_b' + alpha') z x R(psi_b + alpha) (x_e, y_e)
+    v_E . l_o = -v sin(gamma) + (psi_b' + alpha') (x_e cos(delta) + y_e sin(delta))
+The first term is the paper's: positive gamma slides the object up (h falls). The second is
+the arm's geometry: a reach along the direction of travel (x_e != 0) swings E sideways when
+the base yaws or the arm turns; with alpha' = Ki (h - h0) from the integral controller it
+acts like a proportional term, damping for x_e < 0 (E behind M3's axis), anti-damping for
+x_e > 0. With the reach across the base (x_e = 0) it is y_e alpha' sin(delta), second order.
+Nothing else restores h: the grasp lacks closure along the axis (s.V-A), friction at A and B
+only resists the slide the G contact imposes, and theta and phi are held by the effector.
 
-Axial slide (helical path). The object rolls along psi_o while the effector moves along psi_b;
-the ground contact G does not slip sideways, so the effector slides over the object. The
-relative velocity v sin(gamma) is horizontal and perpendicular to the rolling direction, i.e.
-along the ground projection of the object's axis; its component along the axis (tilted theta
-from the ground) is v sin(gamma) cos(theta). Positive gamma slides the object up through the
-effector (seed 000: "positive gamma results in the object sliding up"), which moves the contact
-toward the bottom face and so decreases h:
-    dh/dt = -cos(theta) * v * sin(gamma) - |v| * (h - h0) / l_c
-The second term (assumed, weak: l_c ~ 1 m) is the effector geometry's slight pull back toward
-the nominal grasp while rolling; it damps the otherwise marginal I-controlled loop and, with a
-few degrees of misalignment, still lets the grasp run away after ~10 s (fig. 12b). With the
-paper's u = Ki * integral(h - h0) and u > 0 turning the arm counter-clockwise, h > h0 gives
-alpha > 0, gamma > 0 and dh/dt < 0: negative feedback, as on the robot.
+Grasp (s.V): (h, theta, phi). theta and phi are set by the effector's pose and stay constant
+on this robot (a 1-DOF arm about the vertical cannot tilt or roll the effector about the
+object's axis); h moves by the slide. The grasp holds while h stays in the band in which the
+planner (tools/planning, s.V-A) finds (h, theta, phi) secure; the object rolls in the desired
+contact mode only if phi_lb <= |phi| <= phi_roll and the sign of phi matches the rolling
+direction (s.V-B, fig. 6: phi > 0 rolls the object forward here). A grasp outside either set
+is lost at the first motion; otherwise it is lost when h leaves the band. From then on h and
+gamma are frozen.
 
-The grasp is lost when h leaves [h_min, h_max]; from then on h and gamma are frozen.
-Not modelled: the object's drag on the wheels, lateral effector motion from the base's yaw rate
-and from the arm's own rotation rate, tipping.
+Not modelled: the object's drag on the wheels, tipping, the change of theta with h that a
+rigid effector at a fixed height would force (the effector's compliance is taken to absorb it).
 """
 # canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
@@ -57,7 +69,8 @@ from canbench.plant.ckbot.params import (
 class BaseParams:
     wheel_radius_m: float
     track_width_m: float
-    effector_offset_m: float
+    reach_forward_m: float  # x_e: the grasp point E ahead of M3's axis, arm straight
+    reach_left_m: float  # y_e: E to the left of M3's axis
 
     def __post_init__(self) -> None:
         require_positive(
@@ -82,7 +95,6 @@ class BaseParams:
 class ObjectParams:
     radius_m: float
     length_m: float
-    tilt_rad: float
 
     def __post_init__(self) -> None:
         require_positive("object", radius_m=self.radius_m, length_m=self.length_m)
@@ -93,16 +105,44 @@ class ObjectParams:
 
 
 @dataclass(frozen=True)
-class GraspParams:
-    h0_m: float
-    h_min_m: float
-    h_max_m: float
-    centering_length_m: float
+class EffectorParams:
+    """The effector and its contacts, as the grasp planner (s.V) takes them."""
+
+    contact_spacing_m: float  # d: A at station h, B at h + d
+    aperture_rad: float  # psi_A = psi_B, the planar wrench cones' aperture
+    mu_a: float
+    mu_b: float
+    mu_ground: float
 
     def __post_init__(self) -> None:
-        if not self.h_min_m < self.h0_m < self.h_max_m:
-            raise ParameterError("grasp needs h_min_m < h0_m < h_max_m")
-        require_positive("grasp", centering_length_m=self.centering_length_m)
+        require_positive("effector", aperture_rad=self.aperture_rad)
+        if min(self.contact_spacing_m, self.mu_a, self.mu_b, self.mu_ground) < 0.0:
+            raise ParameterError("effector: d and the friction coefficients must be >= 0")
+
+
+@dataclass(frozen=True)
+class GraspParams:
+    """The planned grasp and the sets it must stay in (from tools/planning, s.V)."""
+
+    h0_m: float
+    theta_rad: float
+    phi_rad: float
+    secure: bool  # (h0, theta, phi) is in the secure set
+    h_min_m: float  # the band of h in which (h, theta, phi) stays secure
+    h_max_m: float
+    phi_lb_rad: float  # rolling needs phi_lb <= |phi| <= phi_roll (s.V-B)
+    phi_roll_rad: float
+
+    def __post_init__(self) -> None:
+        if self.secure and not self.h_min_m <= self.h0_m <= self.h_max_m:
+            raise ParameterError("grasp: a secure grasp needs h_min_m <= h0_m <= h_max_m")
+
+    def rolls_forward(self) -> bool:
+        """phi in the rolling window, positive: the object rolls the way the base drives."""
+        return self.phi_lb_rad <= self.phi_rad <= self.phi_roll_rad
+
+    def rolls_backward(self) -> bool:
+        return self.phi_lb_rad <= -self.phi_rad <= self.phi_roll_rad
 
 
 @dataclass(frozen=True)
@@ -144,7 +184,7 @@ class PathParams:
 class EdgeRollParams:
     base: BaseParams
     object: ObjectParams
-    grasp: GraspParams
+    effector: EffectorParams
     disturbance: DisturbanceParams
     sensing: SensingParams
     steering: SteeringParams
@@ -154,7 +194,7 @@ class EdgeRollParams:
 _SECTIONS: Final = {
     "base": BaseParams,
     "object": ObjectParams,
-    "grasp": GraspParams,
+    "effector": EffectorParams,
     "disturbance": DisturbanceParams,
     "sensing": SensingParams,
     "steering": SteeringParams,
@@ -171,6 +211,11 @@ def load_edge_roll_params(path: Path | None = None) -> EdgeRollParams:
     return EdgeRollParams(**parts)
 
 
+LOST_BAND: Final = "h left the secure band"
+LOST_INSECURE: Final = "the grasp is not in the secure set"
+LOST_NO_ROLL: Final = "phi outside the rolling window for this direction"
+
+
 @dataclass(frozen=True)
 class EdgeRollState:
     """Plant truth; `h_m` reaches firmware only through `measured_h_m()` (motion capture)."""
@@ -185,9 +230,12 @@ class EdgeRollState:
     misalignment_rad: float  # delta: object heading minus effector heading
     gamma_rad: float  # object heading minus base heading
     h_m: float
+    theta_rad: float
+    phi_rad: float
     object_held: bool
     lost_at_s: float | None
     lost_at_distance_m: float | None
+    lost_reason: str | None
 
     @property
     def object_heading_rad(self) -> float:
@@ -197,8 +245,11 @@ class EdgeRollState:
 class EdgeRollPlant:
     """Step with the wheel speeds and the arm angle; read `state`."""
 
-    def __init__(self, params: EdgeRollParams, rng: np.random.Generator) -> None:
+    def __init__(
+        self, params: EdgeRollParams, grasp: GraspParams, rng: np.random.Generator
+    ) -> None:
         self.params = params
+        self.grasp = grasp
         self._noise_rng, self._sensor_rng = rng.spawn(2)
         disturbance = params.disturbance
         delta0 = disturbance.initial_misalignment_rad + float(
@@ -217,10 +268,13 @@ class EdgeRollPlant:
             arm_angle_rad=0.0,
             misalignment_rad=misalignment,
             gamma_rad=misalignment,
-            h_m=params.grasp.h0_m,
+            h_m=grasp.h0_m,
+            theta_rad=grasp.theta_rad,
+            phi_rad=grasp.phi_rad,
             object_held=True,
             lost_at_s=None,
             lost_at_distance_m=None,
+            lost_reason=None,
         )
 
     def measured_h_m(self) -> float:
@@ -246,12 +300,16 @@ class EdgeRollPlant:
         misalignment = self._initial_misalignment_rad + self._advance_noise(rolled_m)
         h_m, gamma_rad = s.h_m, s.gamma_rad
         held, lost_at_s, lost_at_m = s.object_held, s.lost_at_s, s.lost_at_distance_m
+        reason = s.lost_reason
         time_s = s.time_s + dt_s
         if held:
             gamma_rad = arm_angle_rad + misalignment
-            h_m = self._slide(s.h_m, speed_m_s, gamma_rad, dt_s)
-            grasp = self.params.grasp
-            if not grasp.h_min_m <= h_m <= grasp.h_max_m:
+            arm_rate_rad_s = (arm_angle_rad - s.arm_angle_rad) / dt_s
+            h_m = s.h_m + dt_s * self._slide_rate_m_s(
+                speed_m_s, yaw_rate_rad_s + arm_rate_rad_s, gamma_rad, misalignment
+            )
+            reason = self._loss(h_m, speed_m_s)
+            if reason is not None:
                 held, lost_at_s, lost_at_m = False, time_s, s.distance_m + rolled_m
         self.state = EdgeRollState(
             time_s=time_s,
@@ -264,11 +322,39 @@ class EdgeRollPlant:
             misalignment_rad=misalignment,
             gamma_rad=gamma_rad,
             h_m=h_m,
+            theta_rad=s.theta_rad,
+            phi_rad=s.phi_rad,
             object_held=held,
             lost_at_s=lost_at_s,
             lost_at_distance_m=lost_at_m,
+            lost_reason=reason,
         )
         return self.state
+
+    def _loss(self, h_m: float, speed_m_s: float) -> str | None:
+        """Why the grasp is lost now, or None: s.V's secure set and rolling window."""
+        g = self.grasp
+        if speed_m_s == 0.0:
+            return None
+        if not g.secure:
+            return LOST_INSECURE
+        if not (g.rolls_forward() if speed_m_s > 0.0 else g.rolls_backward()):
+            return LOST_NO_ROLL
+        if not g.h_min_m <= h_m <= g.h_max_m:
+            return LOST_BAND
+        return None
+
+    def _slide_rate_m_s(
+        self, speed_m_s: float, turn_rate_rad_s: float, gamma_rad: float, delta_rad: float
+    ) -> float:
+        """dh/dt = cos(theta) (-v sin(gamma) + (psi_b' + alpha') r_x), with the reach across
+        the rolling line r_x = x_e cos(delta) + y_e sin(delta) (module docstring)."""
+        base = self.params.base
+        reach_m = base.reach_forward_m * math.cos(delta_rad) + base.reach_left_m * math.sin(
+            delta_rad
+        )
+        across_m_s = -speed_m_s * math.sin(gamma_rad) + turn_rate_rad_s * reach_m
+        return math.cos(self.grasp.theta_rad) * across_m_s
 
     def _advance_noise(self, rolled_m: float) -> float:
         """Exact OU step in distance: n' = n e^(-ds/l) + sigma sqrt(1 - e^(-2 ds/l)) N(0,1)."""
@@ -281,13 +367,6 @@ class EdgeRollPlant:
             self._noise_rng.standard_normal()
         )
         return self._heading_noise_rad
-
-    def _slide(self, h_m: float, speed_m_s: float, gamma_rad: float, dt_s: float) -> float:
-        """h_next = h0 + (h - h0) e^(-|v| dt / l_c) - cos(theta) v sin(gamma) dt."""
-        grasp = self.params.grasp
-        centering = math.exp(-abs(speed_m_s) * dt_s / grasp.centering_length_m)
-        helical_m = math.cos(self.params.object.tilt_rad) * speed_m_s * math.sin(gamma_rad) * dt_s
-        return grasp.h0_m + (h_m - grasp.h0_m) * centering - helical_m
 
 
 def _integrate_arc(

@@ -12,6 +12,8 @@ Nodes on the 250 kbit/s wire "ckbot":
 
 The plant (canbench.plant.ckbot.edge_roll) is stepped every `PLANT_STEP_S` with the wheel
 modules' shaft speeds and the arm module's angle, after the module plants have been stepped.
+Its grasp (h0, theta, phi) and the band of h it must stay in come from the grasp planner
+(tools/planning, seed 000 s.V); the controller gets the same h0 through its parameters.
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ from canbench.plant.kernel import PRIORITY_PLANT
 from canbench.plant.world import World
 from canbench.tools.benches.ckbot_modules import ModuleNode, servo_module_node, wheel_module_node
 from canbench.tools.ckbot_cluster import Cluster
+from canbench.tools.planning.edge_roll_bench_grasp import planned_grasp
 from canbench.tools.scenario import BenchScenario, Parameter
 
 CHANNEL = "ckbot"
@@ -179,6 +182,8 @@ class EdgeRollBench:
         mocap_latency_s: float = 0.02,
         misalignment_deg: float | None = None,
         ki_rad_per_m_s: float | None = None,
+        phi_deg: float | None = None,
+        reach_forward_m: float | None = None,
     ) -> None:
         self.world = world
         kernel = world.kernel
@@ -189,15 +194,19 @@ class EdgeRollBench:
                 params.disturbance, initial_misalignment_rad=math.radians(misalignment_deg)
             )
             params = dataclasses.replace(params, disturbance=disturbance)
+        if reach_forward_m is not None:
+            base = dataclasses.replace(params.base, reach_forward_m=reach_forward_m)
+            params = dataclasses.replace(params, base=base)
         self.params = params
+        self.grasp = planned_grasp(params, None if phi_deg is None else math.radians(phi_deg))
         self.steering = steering
-        self.plant = EdgeRollPlant(params, kernel.rng("edge-roll"))
+        self.plant = EdgeRollPlant(params, self.grasp, kernel.rng("edge-roll"))
         wheel_params = load_wheel_params()
         self.left = WheelModule(wheel_params, kernel.rng("module1"))
         self.right = WheelModule(wheel_params, kernel.rng("module2"))
         self.arm = ServoModule(load_servo_params(), kernel.rng("module3"))
         firmware = load_firmware_params()
-        steering_params = firmware.edge_steering
+        steering_params = dataclasses.replace(firmware.edge_steering, h0_m=self.grasp.h0_m)
         if ki_rad_per_m_s is not None:
             steering_params = dataclasses.replace(steering_params, ki_rad_per_m_s=ki_rad_per_m_s)
         self.nodes: dict[str, ModuleNode] = {}
@@ -232,14 +241,14 @@ class EdgeRollBench:
             dt, self.left.state.speed_rad_s, -self.right.state.speed_rad_s, self.arm.state.angle_rad
         )
         if state.object_held:
-            self.peak_error_m = max(self.peak_error_m, abs(state.h_m - self.params.grasp.h0_m))
+            self.peak_error_m = max(self.peak_error_m, abs(state.h_m - self.grasp.h0_m))
 
     def _record(self) -> None:
         s = self.plant.state
         self.trace.append(
             TracePoint(
                 s.time_s,
-                s.h_m - self.params.grasp.h0_m,
+                s.h_m - self.grasp.h0_m,
                 math.degrees(self.arm.state.angle_rad),
                 s.x_m,
                 s.y_m,
@@ -269,6 +278,14 @@ class EdgeRollBench:
             "lost_at_distance_m": None
             if s.lost_at_distance_m is None
             else round(s.lost_at_distance_m, 4),
+            "lost_reason": s.lost_reason,
+            "grasp": {
+                "h0_m": round(self.grasp.h0_m, 4),
+                "theta_deg": round(math.degrees(self.grasp.theta_rad), 2),
+                "phi_deg": round(math.degrees(self.grasp.phi_rad), 2),
+                "h_band_m": [round(self.grasp.h_min_m, 4), round(self.grasp.h_max_m, 4)],
+                "secure": self.grasp.secure,
+            },
             "peak_abs_h_error_mm": round(self.peak_error_m * 1000.0, 3),
             "peak_abs_arm_deg": round(max((abs(p.arm_deg) for p in self.trace), default=0.0), 2),
             "final_pose_m": [round(s.x_m, 3), round(s.y_m, 3)],
@@ -343,7 +360,7 @@ def plot_runs(benches: list[EdgeRollBench], path: Path) -> None:
         label = "steering on" if bench.steering else "steering off"
         t = [p.time_s for p in bench.trace]
         h_ax = fig.add_subplot(grid[row, 0], sharex=None)
-        g = bench.params.grasp
+        g = bench.grasp
         h_ax.axhspan((g.h_min_m - g.h0_m) * 1e3, (g.h_max_m - g.h0_m) * 1e3, color="g", alpha=0.06)
         for bound in (g.h_min_m, g.h_max_m):
             h_ax.axhline((bound - g.h0_m) * 1e3, color="r", lw=0.8, ls=":")
@@ -359,6 +376,11 @@ def plot_runs(benches: list[EdgeRollBench], path: Path) -> None:
         h_ax.set_title(title, fontsize=10)
         h_ax.set_ylabel("axial error h - h0 [mm]")
         h_ax.grid(alpha=0.3)
+        speed = bench.driver.speed_m_s
+        top = h_ax.secondary_xaxis(
+            "top", functions=(lambda t, v=speed: t * v, lambda d, v=speed: d / v)
+        )
+        top.set_xlabel("distance rolled [m]", fontsize=8)
         arm_ax = h_ax.twinx()
         arm_ax.plot(t, [p.arm_deg for p in bench.trace], color="tab:orange", lw=0.8, alpha=0.8)
         arm_ax.set_ylabel("arm M3 [deg]", color="tab:orange")
@@ -376,7 +398,7 @@ def plot_runs(benches: list[EdgeRollBench], path: Path) -> None:
         0.0,
         1.0,
         "Integral steering u = Ki * int(h - h0) dt, |u| <= 17 deg, sent to M3 over CAN;\n"
-        "dotted red lines: the grasp is lost when h leaves the secure band;\n"
+        "dotted red lines: the planner's secure band of h (the grasp is lost outside it);\n"
         "orange: the steering arm's angle (M3, right axis).",
         va="top",
         fontsize=9,
@@ -404,6 +426,7 @@ class EdgeRollScenario(BenchScenario):
             "misalignment_deg", 3.0, "initial object heading error", minimum=-20.0, maximum=20.0
         ),
         Parameter("ki", 5.0, "integral gain Ki [rad/(m s)]", minimum=0.0, maximum=100.0),
+        Parameter("reach_forward_m", 0.0, "grasp ahead of M3's axis", minimum=-0.3, maximum=0.3),
     )
     default_duration_s = 600.0
 
@@ -419,4 +442,5 @@ class EdgeRollScenario(BenchScenario):
             mocap_latency_s=p["mocap_latency_s"],
             misalignment_deg=p["misalignment_deg"],
             ki_rad_per_m_s=p["ki"],
+            reach_forward_m=p["reach_forward_m"],
         )

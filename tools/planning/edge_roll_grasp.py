@@ -91,43 +91,55 @@ class LpOutcome:
         self.status = status
 
 
-def _unit_wrench(point: np.ndarray, force: np.ndarray) -> np.ndarray:
-    force = force / np.linalg.norm(force)
-    return np.concatenate([force, np.cross(point, force)])
+Vec = tuple[float, float, float]
 
 
-def _axes(theta_rad: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    e_x, e_y, e_z = np.eye(3)
-    up = math.sin(theta_rad) * e_z - math.cos(theta_rad) * e_x
-    return e_x, e_y, e_z, up
+def _cross(a: Vec, b: Vec) -> Vec:
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
-def effector_wrenches(problem: EdgeRollProblem, grasp: Grasp) -> list[np.ndarray]:
+def _unit_wrench(point: Vec, force: Vec) -> list[float]:
+    """(f, p x f) of the unit force along `force` at `point` (plain floats: np.cross is slow)."""
+    norm = math.sqrt(force[0] ** 2 + force[1] ** 2 + force[2] ** 2)
+    unit = (force[0] / norm, force[1] / norm, force[2] / norm)
+    return [*unit, *_cross(point, unit)]
+
+
+def effector_wrenches(problem: EdgeRollProblem, grasp: Grasp) -> list[list[float]]:
     """The two edges of each planar wrench cone at A and B (s.IV-B)."""
-    e_x, e_y, e_z, _ = _axes(grasp.theta_rad)
-    e_a = math.cos(grasp.phi_rad) * e_x + math.sin(grasp.phi_rad) * e_y
-    half = problem.aperture_rad / 2.0
+    c, s = math.cos(grasp.phi_rad), math.sin(grasp.phi_rad)
+    ch, sh = math.cos(problem.aperture_rad / 2.0), math.sin(problem.aperture_rad / 2.0)
     wrenches = []
-    for radial, station_m in ((e_a, grasp.h_m), (-e_a, grasp.h_m + problem.d_m)):
-        point = problem.radius_m * radial + station_m * e_z
-        tangent = np.cross(e_z, radial)
-        for sign in (1.0, -1.0):
-            force = -math.cos(half) * radial + sign * math.sin(half) * tangent
+    for sign_r, station_m in ((1.0, grasp.h_m), (-1.0, grasp.h_m + problem.d_m)):
+        radial = (sign_r * c, sign_r * s, 0.0)
+        tangent = (-radial[1], radial[0], 0.0)  # e_z x radial
+        point = (problem.radius_m * radial[0], problem.radius_m * radial[1], station_m)
+        for sign_t in (1.0, -1.0):
+            force = (
+                -ch * radial[0] + sign_t * sh * tangent[0],
+                -ch * radial[1] + sign_t * sh * tangent[1],
+                0.0,
+            )
             wrenches.append(_unit_wrench(point, force))
     return wrenches
 
 
-def ground_wrenches(problem: EdgeRollProblem, grasp: Grasp) -> list[np.ndarray]:
+def ground_wrenches(problem: EdgeRollProblem, grasp: Grasp) -> list[list[float]]:
     """The edges of G's friction pyramid: n + mu_G (cos b t1 + sin b t2)."""
-    e_x, e_y, _, up = _axes(grasp.theta_rad)
-    t1 = np.cross(up, e_y)
-    t1 /= np.linalg.norm(t1)
-    t2 = np.cross(up, t1)
-    point = problem.radius_m * e_x
+    st, ct = math.sin(grasp.theta_rad), math.cos(grasp.theta_rad)
+    up = (-ct, 0.0, st)  # sin(theta) e_z - cos(theta) e_x
+    t1 = (st, 0.0, ct)  # up x e_y, a unit vector in the ground plane
+    t2 = _cross(up, t1)
+    point = (problem.radius_m, 0.0, 0.0)
     wrenches = []
     for k in range(problem.friction_edges):
         b = 2.0 * math.pi * k / problem.friction_edges
-        force = up + problem.mu_ground * (math.cos(b) * t1 + math.sin(b) * t2)
+        cb, sb = problem.mu_ground * math.cos(b), problem.mu_ground * math.sin(b)
+        force = (
+            up[0] + cb * t1[0] + sb * t2[0],
+            up[1] + cb * t1[1] + sb * t2[1],
+            up[2] + cb * t1[2] + sb * t2[2],
+        )
         wrenches.append(_unit_wrench(point, force))
     return wrenches
 

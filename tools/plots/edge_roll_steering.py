@@ -2,8 +2,8 @@
 
     python -m canbench.tools.plots.edge_roll_steering edge_roll.png [--seed 0]
 
-Runs the edge-roll bench twice (steering on: 15.9 m, about 10 s of wall time; steering off:
-until the object falls) and draws both runs in one figure.
+Runs the edge-roll bench twice (steering on: 15.9 m; steering off: until the object leaves the
+planner's band of h) and draws both runs in one figure, against time and distance rolled.
 """
 
 from __future__ import annotations
