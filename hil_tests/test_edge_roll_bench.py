@@ -60,7 +60,7 @@ def test_the_bench_takes_its_grasp_from_the_planner(steering_on):
     g = bench.grasp
     assert g.secure and g.h_min_m < g.h0_m < g.h_max_m
     assert g.phi_lb_rad < g.phi_rad <= g.phi_roll_rad
-    assert bench.controller.app.params.h0_m == g.h0_m  # firmware: through its parameters
+    assert bench.steering_params.h0_m == g.h0_m  # firmware: through its parameters
     assert bench.result()["grasp"]["h0_m"] == round(g.h0_m, 4)
 
 

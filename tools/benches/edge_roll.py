@@ -209,6 +209,7 @@ class EdgeRollBench:
         steering_params = dataclasses.replace(firmware.edge_steering, h0_m=self.grasp.h0_m)
         if ki_rad_per_m_s is not None:
             steering_params = dataclasses.replace(steering_params, ki_rad_per_m_s=ki_rad_per_m_s)
+        self.steering_params = steering_params
         self.nodes: dict[str, ModuleNode] = {}
         for node in (
             wheel_module_node(world, LEFT_ID, self.left, params=firmware, channel=CHANNEL),
