@@ -164,7 +164,7 @@ def test_plan_command_recommends_a_feasible_grasp_and_plots(tmp_path) -> None:
     report = json.loads(out.read_text())
     assert report["phi_lb_deg"] == pytest.approx(math.degrees(2 * math.atan(0.3)), abs=0.01)
     grasp = report["recommended"]
-    assert grasp["secure"]
+    assert grasp["secure"] and grasp["rolls"] == "clockwise"  # phi > 0
     assert report["phi_lb_deg"] < grasp["phi_deg"] <= grasp["phi_window_deg"][1]
     assert grasp["h_band_m"][0] <= grasp["h_m"] <= grasp["h_band_m"][1]
     assert plot.stat().st_size > 10_000

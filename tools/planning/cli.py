@@ -24,6 +24,7 @@ from canbench.tools.planning.edge_roll_grasp import (
     GraspProblemError,
     is_secure,
     phi_lower_bound_rad,
+    rolling_direction,
 )
 from canbench.tools.planning.edge_roll_secure import Recommendation, recommend
 
@@ -125,6 +126,7 @@ def plan_report(
         "phi_window_deg": [round(phi_lb_deg, 2), round(math.degrees(plan.phi_max_rad), 2)],
         "h_band_m": [round(plan.h_band_m[0], 4), round(plan.h_band_m[1], 4)],
         "secure": is_secure(problem, Grasp(g.h_m, g.theta_rad, g.phi_rad)),
+        "rolls": rolling_direction(problem, g.phi_rad),
     }
     return report
 

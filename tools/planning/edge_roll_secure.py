@@ -62,20 +62,6 @@ def phi_upper_bound_rad(
     return low
 
 
-def secure_points(
-    problem: EdgeRollProblem, hs_m: np.ndarray, thetas_rad: np.ndarray, phis_rad: np.ndarray
-) -> np.ndarray:
-    """Rows (h, theta, phi) of the grid points that are secure (fig. 5's point cloud)."""
-    rows = [
-        (h, t, p)
-        for h in hs_m
-        for t in thetas_rad
-        for p in phis_rad
-        if is_secure(problem, Grasp(float(h), float(t), float(p)))
-    ]
-    return np.array(rows).reshape(-1, 3)
-
-
 def h_band_m(
     problem: EdgeRollProblem, grasp: Grasp, h_limits_m: tuple[float, float], tol_m: float = 1e-4
 ) -> tuple[float, float]:
