@@ -241,9 +241,9 @@ ABORT_CASES = {
         struct.pack("<BHB4x", 0x60, 0x1000, 0),
         sdo_abort.COMMAND_SPECIFIER_NOT_VALID,
     ),
-    "segmented download": (
-        struct.pack("<BHBI", 0x21, 0x1017, 0, 2),
-        sdo_abort.UNSUPPORTED_ACCESS,
+    "segmented download of the wrong size": (
+        struct.pack("<BHBI", 0x21, 0x1017, 0, 4),  # 4 bytes announced for a u16
+        sdo_abort.DATA_TYPE_LENGTH_MISMATCH,
     ),
 }
 

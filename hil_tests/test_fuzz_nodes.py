@@ -51,6 +51,18 @@ SDO_SCS_UPLOAD = 0x40
 SDO_SCS_DOWNLOAD = 0x60
 SDO_CCS_UPLOAD = 0x40
 SDO_CCS_DOWNLOAD = 0x20
+SDO_CCS_BLOCK_UPLOAD = 0xA0
+SDO_CCS_BLOCK_DOWNLOAD = 0xC0
+#: what an idle server answers an initiate request with, besides an abort (CiA 301 7.2.4.3):
+#: an upload response (expedited or segmented), a download response, a block upload response
+#: (or, below the protocol switch threshold, an upload response), a block download response
+INITIATE_ANSWERS = {
+    SDO_CCS_UPLOAD: (SDO_SCS_UPLOAD,),
+    SDO_CCS_DOWNLOAD: (SDO_SCS_DOWNLOAD,),
+    SDO_CCS_BLOCK_UPLOAD: (0xC0, SDO_SCS_UPLOAD),
+    SDO_CCS_BLOCK_DOWNLOAD: (0xA0,),
+}
+CLIENT_ABORT = bytes([SDO_CCS_ABORT]) + bytes(7)
 #: CiA 301 table 22: the abort codes a server may answer with.
 CIA301_ABORTS = {
     0x05030000, 0x05040000, 0x05040001, 0x05040002, 0x05040003, 0x05040004, 0x05040005,
@@ -321,7 +333,7 @@ def test_ten_thousand_random_frames_neither_crash_nor_hang_a_node(node_type):
 
 
 def sdo_request_ok(request: bytes, answer: can.Message | None) -> str | None:
-    """The CiA 301 rule for one request and its answer; None if it holds, else why not."""
+    """The CiA 301 rule for one request to an idle server and its answer; None if it holds."""
     command = request[0] if request else 0
     if request and command & SDO_CS_MASK == SDO_CCS_ABORT:
         if answer is not None and answer.data[0] != SDO_SCS_ABORT:
@@ -341,9 +353,8 @@ def sdo_request_ok(request: bytes, answer: can.Message | None) -> str | None:
         return None
     if len(request) != SDO_DLC:
         return f"malformed request {request.hex()} was not aborted"
-    expected = {SDO_CCS_UPLOAD: SDO_SCS_UPLOAD, SDO_CCS_DOWNLOAD: SDO_SCS_DOWNLOAD}
-    scs = expected.get(command & SDO_CS_MASK)
-    if scs is None or reply[0] & SDO_CS_MASK != scs or reply[1:4] != request[1:4]:
+    scs = INITIATE_ANSWERS.get(command & SDO_CS_MASK, ())
+    if reply[0] & SDO_CS_MASK not in scs or reply[1:4] != request[1:4]:
         return f"request {request.hex()} got a non-abort answer {reply.hex()}"
     return None
 
@@ -368,6 +379,10 @@ def test_every_sdo_request_gets_its_cia301_answer(node_type):
         before = check_health(target)
         aborts = 0
         for request in requests:  # one at a time, as an SDO client does
+            # a client abort first: the request meets an idle server (no transfer in progress)
+            fuzzer.send(
+                [can.Message(arbitration_id=rx_id, data=CLIENT_ABORT, is_extended_id=False)]
+            )
             fuzzer.answers.clear()
             fuzzer.send([can.Message(arbitration_id=rx_id, data=request, is_extended_id=False)])
             answers = [m for m in fuzzer.answers if m.arbitration_id == tx_id]

@@ -63,6 +63,16 @@ class EmcyProducer:
         self._on_register(self.error_register, code)
         self._emit(code, source, detail)
 
+    def clear(self, code: int) -> None:
+        """One error gone; the error reset EMCY 0x0000 when it was the last one."""
+        if self.active.pop(code, None) is None:
+            return
+        if self.active:
+            self._on_register(self.error_register, next(reversed(self.active)))
+            return
+        self._on_register(0, NO_ERROR)
+        self._emit(NO_ERROR, 0, 0)
+
     def clear_all(self) -> None:
         """Every error gone (fault reset): the error reset EMCY."""
         if not self.active:

@@ -63,6 +63,10 @@ class NmtSlave:
         """Initialisation done (boot-up message sent): enter PRE-OPERATIONAL by itself."""
         self._enter(NmtState.PRE_OPERATIONAL)
 
+    def enter(self, state: NmtState) -> None:
+        """A state the device chooses itself (self start 0x1F80, error behaviour 0x1029)."""
+        self._enter(state)
+
     def on_command(self, data: bytes) -> bool:
         """Handle one NMT frame; False if it is malformed (the caller counts it as rejected)."""
         if len(data) != NMT_FRAME_LENGTH:

@@ -9,7 +9,13 @@ this node); the values live in `Entry.value`. Two kinds of access:
 - local (the application itself): `get` / `set` with no checks and no hooks.
 
 The application never looks entries up in its fast loop: it caches what it needs from the hooks
-and publishes its values with `set` when a TPDO is due.
+and publishes its values with `set` when a TPDO is due. A value the application keeps itself
+(a measurement read only now and then) can instead be given by a read hook, which runs on a
+remote read before the value is encoded and may refuse it (raise `SdoAbort`).
+
+Strings and domains (VISIBLE_STRING, OCTET_STRING, DOMAIN) hold `bytes`: a remote write may be
+shorter than the buffer (a string is as long as it is written) but not longer (0x06070012).
+The buffer is the EDS default's length for a string that has one, else `DOMAIN_MAX_BYTES`.
 """
 # canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
@@ -38,10 +44,16 @@ NUMERIC_TYPES: Final[dict[int, tuple[str, int, float, float]]] = {
     dt.UNSIGNED32: ("I", 4, 0, 2**32 - 1),
     dt.REAL32: ("f", 4, float("-inf"), float("inf")),
 }
-READABLE: Final = frozenset({"ro", "rw", "rwr", "rww", "const"})
-WRITABLE: Final = frozenset({"rw", "wo", "rwr", "rww"})
+#: the byte-string types: a value of these is `bytes`, of any length up to its buffer
+BYTE_TYPES = frozenset({dt.VISIBLE_STRING, dt.OCTET_STRING, dt.DOMAIN})
+DOMAIN_MAX_BYTES: Final = 256  # assumed: RAM a node sets aside for one string or domain object
+NO_CODEC = struct.Struct("<0s")
+READABLE = frozenset({"ro", "rw", "rwr", "rww", "const"})
+WRITABLE = frozenset({"rw", "wo", "rwr", "rww"})
 
-WriteHook = Callable[[int | float], None]
+Value = int | float | bytes
+WriteHook = Callable[[Value], None]
+ReadHook = Callable[[], Value]
 
 
 class EdsError(ValueError):
@@ -60,22 +72,51 @@ class Entry:
     codec: struct.Struct
     low: float
     high: float
-    default: int | float
-    value: int | float
+    default: Value
+    value: Value
     pdo_mappable: bool
+    max_bytes: int = 0  # a byte string's buffer; 0 for a number
     hook: WriteHook | None = field(default=None, repr=False)
+    read_hook: ReadHook | None = field(default=None, repr=False)
+
+    @property
+    def is_bytes(self) -> bool:
+        return self.data_type in BYTE_TYPES
 
     @property
     def size(self) -> int:
-        return self.codec.size
+        """The encoded length: a number's width, a byte string's present length."""
+        value = self.value
+        return len(value) if isinstance(value, bytes) else self.codec.size
 
     @property
     def bit_length(self) -> int:
         return 8 * self.codec.size
 
 
+def _bytes_entry_of(var: ODVariable, data_type: int) -> Entry:
+    raw = var.default if var.default is not None else b""
+    default = raw.encode("ascii") if isinstance(raw, str) else bytes(raw)
+    return Entry(
+        index=var.index,
+        subindex=var.subindex,
+        name=var.name,
+        data_type=data_type,
+        access=var.access_type,
+        codec=NO_CODEC,
+        low=0,
+        high=0,
+        default=default,
+        value=default,
+        pdo_mappable=False,
+        max_bytes=len(default) if default and data_type != dt.DOMAIN else DOMAIN_MAX_BYTES,
+    )
+
+
 def _entry_of(var: ODVariable) -> Entry:
     data_type = var.data_type
+    if data_type in BYTE_TYPES:
+        return _bytes_entry_of(var, data_type)
     spec = None if data_type is None else NUMERIC_TYPES.get(data_type)
     if data_type is None or spec is None:
         shown = "missing" if data_type is None else f"0x{data_type:04X}"
@@ -128,10 +169,13 @@ def _parse(eds_path: Path | str, node_id: int) -> tuple[Entry, ...]:
         cached = _parsed[content] = (node_id, tuple(entries))
     parsed_for, parsed = cached
     shift = node_id - parsed_for
-    return tuple(
-        replace(e, default=e.default + shift, value=e.default + shift) if relative and shift else e
-        for e, relative in parsed
-    )
+    return tuple(_shifted(e, shift) if relative and shift else e for e, relative in parsed)
+
+
+def _shifted(entry: Entry, shift: int) -> Entry:
+    default = entry.default
+    assert not isinstance(default, bytes)  # only numbers are relative to the node id
+    return replace(entry, default=default + shift, value=default + shift)
 
 
 class ObjectDictionary:
@@ -166,44 +210,87 @@ class ObjectDictionary:
         """`hook(value)` runs on every remote write before it is stored; it may raise SdoAbort."""
         self.entry(index, subindex).hook = hook
 
+    def set_read_hook(self, index: int, subindex: int, hook: ReadHook | None) -> None:
+        """`hook()` gives the value of every remote read (stored first); it may raise SdoAbort."""
+        self.entry(index, subindex).read_hook = hook
+
     # -- local access (the application) ---------------------------------------------------------
-    def get(self, index: int, subindex: int = 0) -> int | float:
+    def get(self, index: int, subindex: int = 0) -> Value:
         return self.entry(index, subindex).value
 
-    def set(self, index: int, subindex: int, value: int | float) -> None:
+    def set(self, index: int, subindex: int, value: Value) -> None:
         self.entry(index, subindex).value = value
 
     def restore_defaults(self, first_index: int, last_index: int) -> None:
-        """Every value in [first_index, last_index] back to its EDS default (no hooks run)."""
+        """Every writable value in [first_index, last_index] back to its EDS default (no hooks).
+
+        Only parameters (writable entries) are restored: a read-only entry is the device's own
+        state (serial number 0x1018:04, error register 0x1001), which no reset of communication
+        may change (CiA 301 section 7.3.2.2.1: reset communication sets the communication
+        parameters to their power-on values)."""
         for (index, _), entry in self._entries.items():
-            if first_index <= index <= last_index:
+            if first_index <= index <= last_index and entry.access in WRITABLE:
                 entry.value = entry.default
 
     # -- remote access (SDO, RPDO) ------------------------------------------------------------
-    def read_bytes(self, index: int, subindex: int) -> bytes:
+    def readable_entry(self, index: int, subindex: int) -> Entry:
+        """The entry a remote read may read, or `SdoAbort` (missing, write-only)."""
         entry = self.entry(index, subindex)
         if entry.access not in READABLE:
             raise SdoAbort(sdo_abort.READ_OF_WRITE_ONLY, entry.name)
-        return entry.codec.pack(entry.value)
+        return entry
 
-    def write_bytes(self, index: int, subindex: int, data: bytes) -> None:
+    def writable_entry(self, index: int, subindex: int) -> Entry:
+        """The entry a remote write may write, or `SdoAbort` (missing, read-only)."""
         entry = self.entry(index, subindex)
         if entry.access not in WRITABLE:
             raise SdoAbort(sdo_abort.WRITE_TO_READ_ONLY, entry.name)
-        if len(data) != entry.size:
-            raise SdoAbort(
-                sdo_abort.DATA_TYPE_LENGTH_MISMATCH,
-                f"{entry.name} takes {entry.size} bytes, got {len(data)}",
-            )
-        self.write_value(entry, entry.codec.unpack(data)[0])
+        return entry
 
-    def write_value(self, entry: Entry, value: int | float) -> None:
+    def read_bytes(self, index: int, subindex: int) -> bytes:
+        entry = self.readable_entry(index, subindex)
+        if entry.read_hook is not None:
+            entry.value = entry.read_hook()
+        value = entry.value
+        return value if isinstance(value, bytes) else entry.codec.pack(value)
+
+    def write_bytes(self, index: int, subindex: int, data: bytes) -> None:
+        entry = self.writable_entry(index, subindex)
+        check_length(entry, len(data))
+        if entry.is_bytes:
+            self._store(entry, bytes(data))
+        else:
+            self.write_value(entry, entry.codec.unpack(data)[0])
+
+    def write_value(self, entry: Entry, value: Value) -> None:
         """A remote write of a decoded value: range check, the application's hook, store."""
+        if isinstance(value, bytes):
+            self._store(entry, value)
+            return
         if not entry.low <= value <= entry.high:
             raise SdoAbort(
                 sdo_abort.VALUE_RANGE_EXCEEDED,
                 f"{entry.name}: {value} outside [{entry.low}, {entry.high}]",
             )
+        self._store(entry, value)
+
+    def _store(self, entry: Entry, value: Value) -> None:
         if entry.hook is not None:
             entry.hook(value)
         entry.value = value
+
+
+def check_length(entry: Entry, length: int) -> None:
+    """`SdoAbort` if `length` bytes cannot be written to the entry (CiA 301 0x0607001x)."""
+    if entry.is_bytes:
+        if length > entry.max_bytes:
+            raise SdoAbort(
+                sdo_abort.DATA_TYPE_LENGTH_TOO_HIGH,
+                f"{entry.name} holds {entry.max_bytes} bytes, got {length}",
+            )
+        return
+    if length != entry.codec.size:
+        raise SdoAbort(
+            sdo_abort.DATA_TYPE_LENGTH_MISMATCH,
+            f"{entry.name} takes {entry.codec.size} bytes, got {length}",
+        )

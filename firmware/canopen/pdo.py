@@ -5,15 +5,22 @@ and its mapping (0x1600+n / 0x1A00+n: `index << 16 | sub-index << 8 | bit length
 from the object dictionary and compiles the mapping once into a `struct.Struct`, so a frame is
 packed or unpacked in one call.
 
-Synchronous transfer (transmission type 1..240):
-- an RPDO's data received between two SYNCs is applied at the next SYNC (the last one wins);
-  `apply_on_reception` makes the device apply it at once instead (the drive sets it in profile
-  torque mode); types 254/255 (asynchronous) always apply on reception;
-- a TPDO samples its mapped values and is sent on every n-th SYNC (n = transmission type).
+Transmission types (CiA 301 table 71, sub-index 2 of the communication parameter):
+- RPDO 0..240 (synchronous): the data received between two SYNCs are applied at the next SYNC
+  (the last one wins); `apply_on_reception` makes the device apply them at once instead (the
+  drive sets it in profile torque mode); 254/255 (event-driven) apply on reception;
+- TPDO 1..240: sampled and sent at every n-th SYNC (n = the type); 0 (acyclic synchronous):
+  sent at the first SYNC after the application signalled an event (`trigger`); 252: sampled at
+  SYNC, sent when a remote frame asks; 253: sampled and sent when a remote frame asks; 254/255
+  (event-driven): sent at an application event or when the event timer (sub 5, ms) runs out, never
+  sooner than the inhibit time (sub 3, 100 us) after the last one. A TPDO whose COB-ID allows
+  RTR (bit 30 clear) answers a remote frame in every type: with the data of the last SYNC for 252,
+  with the present values otherwise.
 
-An RPDO shorter than its mapping is not processed (CiA 301: EMCY 0x8210, raised by the device);
-extra bytes are ignored. A mapped value the application's write hook refuses is dropped and
-counted (`refused_values`), the others of the frame are still applied.
+An RPDO shorter than its mapping is not processed (EMCY 0x8210), one longer is processed from its
+first bytes (EMCY 0x8220, CiA 301 section 7.2.2.2); the device resets the error at the next PDO
+of the right length. A mapped value the application's write hook refuses is dropped and counted
+(`refused_values`), the others of the frame are still applied.
 """
 # canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
@@ -33,13 +40,24 @@ TPDO_COMM_BASE: Final = 0x1800
 TPDO_MAP_BASE: Final = 0x1A00
 SUB_COB_ID: Final = 1
 SUB_TRANSMISSION_TYPE: Final = 2
+SUB_INHIBIT_TIME: Final = 3
+SUB_EVENT_TIMER: Final = 5
 COB_ID_INVALID: Final = 1 << 31
 COB_ID_NO_RTR: Final = 1 << 30
 COB_ID_EXTENDED: Final = 1 << 29
 COB_ID_MASK_11BIT: Final = 0x7FF
 SYNC_TYPE_MIN: Final = 1
 SYNC_TYPE_MAX: Final = 240
-ASYNC_TYPES: Final = (254, 255)
+ACYCLIC_SYNC: Final = 0
+RTR_SYNC: Final = 252
+RTR_ONLY: Final = 253
+ASYNC_TYPES = (254, 255)
+TPDO_TYPES = frozenset({*range(ACYCLIC_SYNC, SYNC_TYPE_MAX + 1), RTR_SYNC, RTR_ONLY, *ASYNC_TYPES})
+RPDO_TYPES = frozenset({*range(ACYCLIC_SYNC, SYNC_TYPE_MAX + 1), *ASYNC_TYPES})
+EMCY_PDO_TOO_SHORT: Final = 0x8210  # PDO not processed due to length error
+EMCY_PDO_TOO_LONG: Final = 0x8220  # PDO length exceeded
+INHIBIT_UNIT_S: Final = 100e-6
+EVENT_TIMER_UNIT_S: Final = 1e-3
 MAP_INDEX_SHIFT: Final = 16
 MAP_SUB_SHIFT: Final = 8
 MAP_BYTE_MASK: Final = 0xFF
@@ -95,6 +113,7 @@ class _Pdo:
 
     def _load_comm(self, word: int) -> None:
         self.valid = not word & COB_ID_INVALID
+        self.rtr_allowed = not word & COB_ID_NO_RTR
         self.cob_id = word & COB_ID_MASK_11BIT
 
     def _check_unlocked(self) -> None:
@@ -121,7 +140,7 @@ class _Pdo:
         self._on_change()
 
     def _accepts_type(self, trans_type: int) -> bool:
-        return SYNC_TYPE_MIN <= trans_type <= SYNC_TYPE_MAX
+        return trans_type in RPDO_TYPES
 
 
 class Rpdo(_Pdo):
@@ -132,25 +151,23 @@ class Rpdo(_Pdo):
         self.received = 0
         self.applied = 0
         self.refused_values = 0
-
-    def _accepts_type(self, trans_type: int) -> bool:
-        return super()._accepts_type(trans_type) or trans_type in ASYNC_TYPES
+        self.length_error = 0  # the EMCY code of the last frame's length error, 0 if none
 
     @property
     def synchronous(self) -> bool:
         return self.trans_type not in ASYNC_TYPES and not self.apply_on_reception
 
-    def on_frame(self, data: bytes) -> bool:
-        """A received RPDO; False if it is shorter than the mapping (not processed)."""
+    def on_frame(self, data: bytes) -> int:
+        """A received RPDO: 0, or the EMCY code of its length error (too short: not processed)."""
         if len(data) < self.length:
-            return False
+            return EMCY_PDO_TOO_SHORT
         self.received += 1
         if self.synchronous:
             self.pending = bytes(data[: self.length])
         else:
             self.pending = None
             self._apply(data)
-        return True
+        return EMCY_PDO_TOO_LONG if len(data) > self.length else 0
 
     def on_sync(self) -> None:
         if self.pending is not None:
@@ -172,15 +189,85 @@ class Tpdo(_Pdo):
         super().__init__(od, number, TPDO_COMM_BASE, TPDO_MAP_BASE, guard, on_change)
         self._syncs = 0
         self.sent = 0
+        self.triggered = False
+        self._sampled: bytes | None = None  # type 252: the data of the last SYNC
+        self._next_event_s = 0.0
+        self._inhibit_until_s = 0.0
+        self.inhibit_s = self._timer(SUB_INHIBIT_TIME, INHIBIT_UNIT_S)
+        self.event_timer_s = self._timer(SUB_EVENT_TIMER, EVENT_TIMER_UNIT_S)
 
-    def on_sync(self) -> bytes | None:
-        """The payload if this SYNC is the n-th since the last transmission, else None."""
-        self._syncs += 1
-        if self._syncs < self.trans_type:
-            return None
-        self._syncs = 0
+    def _timer(self, subindex: int, unit_s: float) -> float:
+        if (self.comm_index, subindex) not in self.od:
+            return 0.0
+        self.od.set_hook(self.comm_index, subindex, lambda v: self._set_timer(subindex, v))
+        return int(self.od.get(self.comm_index, subindex)) * unit_s
+
+    def _set_timer(self, subindex: int, value: int | float | bytes) -> None:
+        if subindex == SUB_INHIBIT_TIME:
+            self._check_unlocked()
+            self.inhibit_s = int(value) * INHIBIT_UNIT_S
+        else:
+            self.event_timer_s = int(value) * EVENT_TIMER_UNIT_S
+            self._next_event_s = 0.0
+        self._on_change()
+
+    def _accepts_type(self, trans_type: int) -> bool:
+        return trans_type in TPDO_TYPES
+
+    @property
+    def event_driven(self) -> bool:
+        return self.trans_type in ASYNC_TYPES
+
+    def trigger(self) -> None:
+        """An application event: type 0 goes at the next SYNC, 254/255 at the next poll."""
+        self.triggered = True
+
+    def sample(self) -> bytes:
         self.sent += 1
         return self.codec.pack(*[entry.value for entry in self.entries])
+
+    def on_sync(self) -> bytes | None:
+        """The payload if this SYNC sends the TPDO, else None."""
+        trans_type = self.trans_type
+        if trans_type == ACYCLIC_SYNC:
+            if not self.triggered:
+                return None
+            self.triggered = False
+            return self.sample()
+        if trans_type == RTR_SYNC:
+            self._sampled = self.codec.pack(*[entry.value for entry in self.entries])
+            return None
+        if trans_type > SYNC_TYPE_MAX:
+            return None
+        self._syncs += 1
+        if self._syncs < trans_type:
+            return None
+        self._syncs = 0
+        return self.sample()
+
+    def on_remote(self) -> bytes | None:
+        """The answer to a remote frame (None when RTR is not allowed or nothing was sampled)."""
+        if not self.rtr_allowed:
+            return None
+        if self.trans_type == RTR_SYNC:
+            sampled, self._sampled = self._sampled, None
+            if sampled is not None:
+                self.sent += 1
+            return sampled
+        return self.sample()
+
+    def due(self, now_s: float) -> bool:
+        """An event-driven TPDO whose event or timer says send, past its inhibit time."""
+        if self._next_event_s == 0.0 and self.event_timer_s > 0.0:
+            self._next_event_s = now_s + self.event_timer_s
+        timer_expired = self.event_timer_s > 0.0 and now_s >= self._next_event_s
+        if not (self.triggered or timer_expired) or now_s < self._inhibit_until_s:
+            return False
+        self.triggered = False
+        self._inhibit_until_s = now_s + self.inhibit_s
+        if self.event_timer_s > 0.0:
+            self._next_event_s = now_s + self.event_timer_s
+        return True
 
 
 def build_pdos(
