@@ -231,7 +231,7 @@ ABORT_CASES = {
     ),
     "value range": (
         struct.pack("<BHBh2x", 0x2B, 0x6071, 0, 1001),  # target torque limit is +-1000
-        sdo_abort.VALUE_RANGE_EXCEEDED,
+        sdo_abort.VALUE_TOO_HIGH,
     ),
     "command specifier": (
         struct.pack("<BHB4x", 0xE0, 0x1000, 0),

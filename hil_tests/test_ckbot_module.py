@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from canbench.busdrivers.interface import CanbenchBus
+from canbench.firmware.canopen import sdo_abort
 from canbench.firmware.ckbot.protocol import (
     COMMAND_BASE,
     EMCY,
@@ -34,7 +35,6 @@ from canbench.firmware.ckbot.protocol import (
     ModuleType,
     NmtCommand,
     NmtState,
-    SdoAbort,
     sdo_download_request,
     sdo_upload_request,
 )
@@ -135,7 +135,8 @@ def test_heartbeat_once_a_second_with_state_and_type():
     assert all(s == (NmtState.OPERATIONAL, ModuleType.SERVO, 0) for s in states[1:])
     times = [m.timestamp for m in frames[1:]]
     gaps = np.diff(times)
-    assert len(times) == 6  # t = 0 .. 5 s
+    assert len(times) == 5  # t = 1 .. 5 s: the first heartbeat one period after the boot-up
+    assert times[0] - frames[0].timestamp == pytest.approx(1.0, abs=0.011)
     assert gaps == pytest.approx(1.0, abs=1e-3)
     wheel = [m for m in r.collect(1.0) if m.arbitration_id == HEARTBEAT_BASE + WHEEL_ID]
     assert HEARTBEAT.unpack(bytes(wheel[0].data))[1] == ModuleType.WHEEL
@@ -170,7 +171,7 @@ def test_commands_are_clamped_to_the_position_limits(rig):
     assert struct.unpack("<h", commanded[3][:2])[0] == 4500
     # a lower limit above the upper limit is refused
     code = rig.abort_code(SERVO_ID, sdo_download_request(0x1055, 0, struct.pack("<h", 5000)))
-    assert code == SdoAbort.VALUE_TOO_HIGH
+    assert code == sdo_abort.VALUE_TOO_HIGH
 
 
 def test_slack_leaves_the_joint_backdrivable(rig):
@@ -231,52 +232,84 @@ def test_bad_writes_get_their_abort_codes(rig):
     def abort(payload: bytes) -> int:
         return rig.abort_code(SERVO_ID, payload)
 
-    assert abort(sdo_download_request(0x1051, 0, b"\0\0")) == SdoAbort.READ_ONLY
-    assert abort(sdo_download_request(0x1054, 0, struct.pack("<H", 0))) == SdoAbort.VALUE_TOO_LOW
+    assert abort(sdo_download_request(0x1051, 0, b"\0\0")) == sdo_abort.WRITE_TO_READ_ONLY
+    assert abort(sdo_download_request(0x1054, 0, struct.pack("<H", 0))) == sdo_abort.VALUE_TOO_LOW
     assert abort(sdo_download_request(0x1054, 0, struct.pack("<H", 9999))) == (
-        SdoAbort.VALUE_TOO_HIGH
+        sdo_abort.VALUE_TOO_HIGH
     )
     assert abort(sdo_download_request(0x1050, 0, struct.pack("<h", 9500))) == (
-        SdoAbort.VALUE_TOO_HIGH
+        sdo_abort.VALUE_TOO_HIGH
     )
-    assert abort(sdo_download_request(0x1050, 0, b"\x01")) == SdoAbort.LENGTH
-    assert abort(sdo_download_request(0x1060, 0, b"\x02")) == SdoAbort.DEVICE_STATE  # no motor
-    assert abort(SDO.pack(0x21, 0x1050, 0, b"\x08\0\0\0")) == SdoAbort.BAD_COMMAND  # segmented
-    assert abort(SDO.pack(0xE0, 0x1050, 0, b"\0\0\0\0")) == SdoAbort.BAD_COMMAND
+    assert abort(sdo_download_request(0x1050, 0, b"\x01")) == sdo_abort.DATA_TYPE_LENGTH_MISMATCH
+    assert (
+        abort(sdo_download_request(0x1060, 0, b"\x02")) == sdo_abort.CANNOT_TRANSFER_DEVICE_STATE
+    )  # no motor
+    # a segmented download announcing 8 bytes for an int16
+    assert abort(SDO.pack(0x21, 0x1050, 0, b"\x08\0\0\0")) == sdo_abort.DATA_TYPE_LENGTH_MISMATCH
+    assert abort(SDO.pack(0xE0, 0x1050, 0, b"\0\0\0\0")) == sdo_abort.COMMAND_SPECIFIER_NOT_VALID
     assert rig.abort_code(WHEEL_ID, sdo_download_request(0x1060, 0, b"\x00")) == (
-        SdoAbort.DEVICE_STATE
+        sdo_abort.CANNOT_TRANSFER_DEVICE_STATE
     )
     assert rig.app.rejected_frames == 8
 
 
 def test_unknown_index_gets_an_error_reply(rig):
-    assert rig.abort_code(SERVO_ID, sdo_upload_request(0x2000)) == SdoAbort.NO_OBJECT
-    assert rig.abort_code(SERVO_ID, sdo_upload_request(0x1000, 1)) == SdoAbort.NO_SUBINDEX
+    assert rig.abort_code(SERVO_ID, sdo_upload_request(0x2000)) == sdo_abort.OBJECT_DOES_NOT_EXIST
+    assert (
+        rig.abort_code(SERVO_ID, sdo_upload_request(0x1000, 1))
+        == sdo_abort.SUB_INDEX_DOES_NOT_EXIST
+    )
     command, index, subindex, _ = rig.sdo(SERVO_ID, sdo_upload_request(0x6040, 0))
     assert (command, index, subindex) == (SDO_ABORT, 0x6040, 0)
     # a short SDO frame is answered too, with the bytes it had
     rig.send(SDO_REQUEST_BASE + SERVO_ID, b"\x40\x00\x10")
     answers = [m for m in rig.collect(0.05) if m.arbitration_id == SDO_RESPONSE_BASE + SERVO_ID]
     assert SDO.unpack(bytes(answers[0].data))[:3] == (SDO_ABORT, 0x1000, 0)
-    with pytest.raises(SdoAbortError, match="NO_OBJECT"):
+    with pytest.raises(SdoAbortError, match="object does not exist"):
         rig.cluster.sdo_read(SERVO_ID, 0x2345)
 
 
-def test_malformed_and_out_of_range_commands_are_refused_with_emcy(rig):
+def test_out_of_range_positions_are_clamped_to_9000(rig):
+    """CKBot's protocol: a position command is clamped to +-9000 centidegrees (9001 = slack)."""
+    rig.send(COMMAND_BASE + SERVO_ID, struct.pack("<h", 12000))
+    rig.run(1.0)
+    assert angle_deg(rig.servo) == pytest.approx(90.0, abs=0.6)
+    commanded = rig.sdo(SERVO_ID, sdo_upload_request(0x1050))
+    assert struct.unpack("<h", commanded[3][:2])[0] == 9000
+    rig.send(COMMAND_BASE + SERVO_ID, struct.pack("<h", -32768))
+    rig.run(1.5)
+    assert angle_deg(rig.servo) == pytest.approx(-90.0, abs=0.6)
+    emcy = [m for m in rig.collect(0.1) if m.arbitration_id == EMCY_BASE + SERVO_ID]
+    assert emcy == [] and not rig.app.errors & ErrorFlag.COMMAND_REFUSED
+
+
+def test_command_length_errors_raise_their_emcy_and_the_next_good_command_resets_it(rig):
+    """CiA 301 7.2.2: a PDO shorter than its mapping is not processed (EMCY 0x8210), a longer
+    one is processed from its first bytes (EMCY 0x8220); the next PDO of the right length resets
+    the error (EMCY 0x0000 once no error is left). A remote frame on it is not ours to answer."""
     rig.cluster.set_pos(SERVO_ID, 20.0)
     rig.run(0.5)
-    rig.send(COMMAND_BASE + SERVO_ID, b"\x10\x27\x00")  # three bytes
-    rig.send(COMMAND_BASE + SERVO_ID, struct.pack("<h", 12000))  # beyond +-9000 and not 9001
+    rig.send(COMMAND_BASE + SERVO_ID, b"\x10")  # one byte
     rig.send(COMMAND_BASE + SERVO_ID, b"", is_remote_frame=True)
-    emcy = [m for m in rig.collect(0.5) if m.arbitration_id == EMCY_BASE + SERVO_ID]
-    codes = [EMCY.unpack(bytes(m.data))[0] for m in emcy]
-    assert codes == [EmcyCode.PDO_LENGTH, EmcyCode.PARAMETER]
-    assert EMCY.unpack(bytes(emcy[1].data))[2][:2] == struct.pack("<h", 12000)
-    assert rig.app.rejected_frames == 3
+    frames = rig.collect(0.5)
     assert angle_deg(rig.servo) == pytest.approx(20.0, abs=0.5)  # the joint did not move
-    assert rig.cluster.modules[SERVO_ID].errors & ErrorFlag.COMMAND_REFUSED or (
-        rig.app.errors & ErrorFlag.COMMAND_REFUSED
-    )
+    rig.send(COMMAND_BASE + SERVO_ID, struct.pack("<h", 2500))
+    rig.run(0.05)
+    rig.send(COMMAND_BASE + SERVO_ID, struct.pack("<h", 3000) + b"\x00")  # three bytes
+    frames += rig.collect(1.0)
+    assert angle_deg(rig.servo) == pytest.approx(30.0, abs=0.5)  # used from its first two
+    rig.send(COMMAND_BASE + SERVO_ID, struct.pack("<h", 3000))
+    frames += rig.collect(0.1)
+    emcy = [
+        EMCY.unpack(bytes(m.data))[:2] for m in frames if m.arbitration_id == EMCY_BASE + SERVO_ID
+    ]
+    assert emcy == [
+        (EmcyCode.PDO_LENGTH, 0x11),
+        (EmcyCode.NO_ERROR, 0),
+        (0x8220, 0x11),
+        (EmcyCode.NO_ERROR, 0),
+    ]
+    assert rig.app.rejected_frames == 3  # short, remote, long
 
 
 @pytest.mark.parametrize(
@@ -311,7 +344,7 @@ def test_pot_fault_is_reported_and_never_becomes_torque(rig, fault, flag, detail
     rig.cluster.set_pos(SERVO_ID, -40.0)
     rig.run(0.5)
     assert not rig.servo.command.enabled
-    with pytest.raises(SdoAbortError, match="DEVICE_STATE"):
+    with pytest.raises(SdoAbortError, match="present device state"):
         rig.cluster.get_pos(SERVO_ID)
     # repaired and cleared: the module works again and says so
     rig.servo.potentiometer.set_fault(PotFault.NONE)
@@ -388,7 +421,7 @@ def test_the_canopen_library_reads_a_module():
         assert node.sdo.upload(0x1054, 0) == struct.pack("<H", 700)
         with pytest.raises(canopen.SdoAbortedError) as excinfo:
             node.sdo.upload(0x2000, 0)
-        assert excinfo.value.code == SdoAbort.NO_OBJECT
+        assert excinfo.value.code == sdo_abort.OBJECT_DOES_NOT_EXIST
     finally:
         network.disconnect()
         r.close()

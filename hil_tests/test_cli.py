@@ -11,6 +11,7 @@ import threading
 import time
 
 import can
+import canopen
 import pytest
 
 from canbench.tools.cli import main
@@ -47,6 +48,21 @@ def test_dbc_prints_a_benchs_own_dbc_and_refuses_an_unknown_bench(capsys):
     assert code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no bench 'no-such-bench'" in err[0]
+
+
+@pytest.mark.parametrize(
+    ("node", "name"), [("drive", "dd_drive.eds"), ("ckbot", "ckbot_module.eds")]
+)
+def test_eds_prints_each_node_kinds_eds_which_canopen_reads(node, name):
+    code, text = run("eds", node)
+    path = text.strip()
+    assert code == 0 and path.endswith(name)
+    assert canopen.import_od(path, 1)[0x1008].default  # the device name, for every node kind
+
+
+def test_eds_of_an_unknown_node_kind_is_one_line_and_exit_2(capsys):
+    assert run("eds", "toaster")[0] == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
 
 
 def test_run_writes_log_and_summary_and_prints_a_short_summary(tmp_path):

@@ -58,7 +58,8 @@ class Rejoiner:
 
 def ckbot_servo() -> Rejoiner:
     benches = pytest.importorskip("canbench.tools.benches.ckbot_modules", reason="CKBot bench")
-    from canbench.firmware.ckbot.config import load_firmware_params
+    from canbench.firmware.canopen.object_dictionary import ObjectDictionary
+    from canbench.firmware.ckbot.module_app import eds_path
     from canbench.plant.ckbot.servo_module import ServoModule, load_servo_params
 
     world = World(seed=2)
@@ -66,7 +67,7 @@ def ckbot_servo() -> Rejoiner:
     node = benches.servo_module_node(
         world, 4, ServoModule(load_servo_params(), world.kernel.rng("servo"))
     )
-    period_s = load_firmware_params().module.heartbeat_period_ms / 1000.0
+    period_s = int(ObjectDictionary(eds_path(), 4).get(0x1017)) / 1000.0  # producer time, ms
     return Rejoiner(world, node.mcu, 4, period_s, listener, boot_up_exact=False)
 
 

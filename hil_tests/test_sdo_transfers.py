@@ -84,9 +84,9 @@ def test_canopen_writes_a_100_byte_domain_by_segmented_and_by_block_download(dri
         (lambda n: n.sdo.download(HOST_DATA, 0, bytes(300)), sdo_abort.DATA_TYPE_LENGTH_TOO_HIGH),
         (
             lambda n: n.sdo.download(0x6071, 0, struct.pack("<h", 1001)),
-            sdo_abort.VALUE_RANGE_EXCEEDED,
+            sdo_abort.VALUE_TOO_HIGH,
         ),
-        (lambda n: n.sdo.download(0x1029, 1, b"\x03"), sdo_abort.VALUE_RANGE_EXCEEDED),
+        (lambda n: n.sdo.download(0x1029, 1, b"\x03"), sdo_abort.VALUE_TOO_HIGH),
     ],
 )
 def test_canopen_sees_the_abort_code_of_each_refused_access(drive_client, access, code):

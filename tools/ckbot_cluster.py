@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import can
 
+from canbench.firmware.canopen import sdo_abort
 from canbench.firmware.ckbot.protocol import (
     COMMAND_BASE,
     EMCY,
@@ -46,7 +47,6 @@ from canbench.firmware.ckbot.protocol import (
     ModuleType,
     NmtCommand,
     NmtState,
-    SdoAbort,
     check_node_id,
     expedited_data,
     node_of,
@@ -74,10 +74,7 @@ class ClusterError(ValueError):
 
 class SdoAbortError(ClusterError):
     def __init__(self, node_id: int, index: int, subindex: int, code: int) -> None:
-        try:
-            name = SdoAbort(code).name
-        except ValueError:
-            name = "unknown"
+        name = sdo_abort.ABORT_NAMES.get(code, "unknown")
         super().__init__(
             f"module {node_id}: SDO 0x{index:04X}:{subindex} aborted, 0x{code:08X} ({name})"
         )
@@ -271,7 +268,7 @@ class Cluster:
                 self.on_drop(node_id)
         for node_id, pending in list(self._pending.items()):
             if now - pending.sent_s > self.sdo_timeout_s:
-                pending.abort = SdoAbort.TIMEOUT
+                pending.abort = sdo_abort.SDO_PROTOCOL_TIMED_OUT
                 self._finish(node_id, pending)
         return gone
 
@@ -370,7 +367,7 @@ class Cluster:
                 raise
         if not pending.done:
             self._pending.pop(node_id, None)
-            pending.abort = SdoAbort.TIMEOUT
+            pending.abort = sdo_abort.SDO_PROTOCOL_TIMED_OUT
         if pending.abort is not None:
             raise SdoAbortError(node_id, pending.index, pending.subindex, pending.abort)
         return pending.reply or b""

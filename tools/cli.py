@@ -184,6 +184,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     dbc.set_defaults(handler=cmd_dbc)
 
+    eds = commands.add_parser("eds", help="print the path of a node's EDS (CiA 306)")
+    eds.add_argument("node", choices=sorted(EDS_NODES), help="the node kind")
+    eds.set_defaults(handler=cmd_eds)
+
     decode = commands.add_parser("decode", help="print a log's frames with DBC names")
     decode.add_argument("log", type=Path, metavar="LOG")
     decode.add_argument("--dbc", type=Path, metavar="FILE", help="another DBC than the shipped")
@@ -470,6 +474,27 @@ def cmd_dbc(args: argparse.Namespace, out: TextIO) -> int:
     if not path.is_file():
         raise DbcError(f"the shipped DBC is missing at {path}")
     out.write(f"{path}\n")
+    return EXIT_OK
+
+
+def _drive_eds() -> Path:
+    from canbench.firmware.drive.app import eds_path
+
+    return eds_path()
+
+
+def _ckbot_eds() -> Path:
+    from canbench.firmware.ckbot.module_app import eds_path
+
+    return eds_path()
+
+
+#: node kind -> its EDS, parsed by the firmware's object dictionary with canopen's reader
+EDS_NODES: dict[str, Callable[[], Path]] = {"drive": _drive_eds, "ckbot": _ckbot_eds}
+
+
+def cmd_eds(args: argparse.Namespace, out: TextIO) -> int:
+    out.write(f"{EDS_NODES[args.node]()}\n")
     return EXIT_OK
 
 

@@ -76,6 +76,7 @@ class CanopenDevice:
         on_nmt_state: Callable[[NmtState, NmtState], None] | None = None,
         on_reset_node: Callable[[], None] | None = None,
         on_publish: Callable[[], None] | None = None,
+        on_reset_communication: Callable[[], None] | None = None,
         heartbeat_tail: Callable[[], bytes] | None = None,
         sdo_timeout_s: float = SDO_SERVER_TIMEOUT_S,
     ) -> None:
@@ -94,6 +95,7 @@ class CanopenDevice:
         self._on_nmt_state = on_nmt_state
         self._on_reset_node = on_reset_node
         self._on_publish = on_publish
+        self._on_reset_communication = on_reset_communication
         self._heartbeat_tail = heartbeat_tail
         self.rejected_frames = 0
         #: exceptions the receive path caught: a firmware bug, never a rule (stays 0 in fuzzing)
@@ -129,7 +131,10 @@ class CanopenDevice:
         od.set_hook(COB_ID_SYNC, 0, self._write_sync_cob)
         self.sync.configure()
         self.rpdos, self.tpdos = build_pdos(od, self._config_locked, self._rebuild_routes)
-        self._consumer_subs = range(1, int(od.get(CONSUMER_HEARTBEAT_TIME, 0)) + 1)
+        consumers = (
+            int(od.get(CONSUMER_HEARTBEAT_TIME, 0)) if (CONSUMER_HEARTBEAT_TIME, 0) in od else 0
+        )
+        self._consumer_subs = range(1, consumers + 1)
         for sub in self._consumer_subs:
             od.set_hook(CONSUMER_HEARTBEAT_TIME, sub, self._consumer_hook(sub))
         self._configure_consumer({})
@@ -349,6 +354,8 @@ class CanopenDevice:
 
     def _reset_communication(self) -> None:
         self._init_communication()
+        if self._on_reset_communication is not None:
+            self._on_reset_communication()  # the application's hooks on the communication area
 
     @property
     def operational(self) -> bool:

@@ -4,7 +4,8 @@ The EDS gives each entry its data type, access, limits and default (with `$NODEI
 this node); the values live in `Entry.value`. Two kinds of access:
 
 - remote (SDO, RPDO): `read_bytes` / `write_bytes` / `write_value` check existence, access,
-  length and range, and raise `SdoAbort` with the code CiA 301 prescribes; a write hook of the
+  length and range (0x06090031 too high, 0x06090032 too low), and raise `SdoAbort` with the
+  code CiA 301 prescribes; a write hook of the
   application may veto a value (raise `SdoAbort`) and is told every accepted one;
 - local (the application itself): `get` / `set` with no checks and no hooks.
 
@@ -268,10 +269,8 @@ class ObjectDictionary:
             self._store(entry, value)
             return
         if not entry.low <= value <= entry.high:
-            raise SdoAbort(
-                sdo_abort.VALUE_RANGE_EXCEEDED,
-                f"{entry.name}: {value} outside [{entry.low}, {entry.high}]",
-            )
+            code = sdo_abort.VALUE_TOO_HIGH if value > entry.high else sdo_abort.VALUE_TOO_LOW
+            raise SdoAbort(code, f"{entry.name}: {value} outside [{entry.low}, {entry.high}]")
         self._store(entry, value)
 
     def _store(self, entry: Entry, value: Value) -> None:

@@ -265,8 +265,13 @@ class Tpdo(_Pdo):
             return False
         self.triggered = False
         self._inhibit_until_s = now_s + self.inhibit_s
-        if self.event_timer_s > 0.0:
-            self._next_event_s = now_s + self.event_timer_s
+        if timer_expired:
+            # keep the timer's cadence (a poll lands a little late); after a gap, restart it
+            self._next_event_s += self.event_timer_s
+            if self._next_event_s <= now_s:
+                self._next_event_s = now_s + self.event_timer_s
+        elif self.event_timer_s > 0.0:
+            self._next_event_s = now_s + self.event_timer_s  # an event restarts the timer
         return True
 
 

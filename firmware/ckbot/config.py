@@ -22,8 +22,6 @@ class FirmwareConfigError(ValueError):
 class ModuleParams:
     loop_period_s: float
     loop_cost_s: float
-    heartbeat_period_ms: int
-    status_period_ms: int
     position_limit_cdeg: int
     torque_filter_alpha: float
 

@@ -5,10 +5,16 @@ HAL the module expects (names in `Hal`): adc "current" (current-sense volts), pw
 "pot" (a servo module: the joint potentiometer) or qdec "encoder" (a wheel module: output
 shaft counts). The hardware present decides the kind; the node id is the module's name.
 
-Tasks, declared here with their rates: the control loop (`loop_period_s`; receive, sample,
-check, estimate, control, drive), the heartbeat (object 0x1017, 1 s) and the optional status
-message (object 0x1802:05). See `protocol.py` for the frames and `_build_dictionary` for the
-objects.
+One task, declared here with its rate: the control loop (`loop_period_s`; communication,
+sample, check, estimate, control, drive). Its communication stage is the common CANopen stack
+(`firmware/canopen`) on the module's own EDS (`ckbot_module.eds`): NMT, the heartbeat (0x1017,
+1 s, with CKBot's module type and error flags after the state byte), the SDO server, the
+command message as RPDO1 (0x100 + id, object 0x2100), the status message as an event-timer
+TPDO3 (0x380 + id, 0x1802:05) and EMCY. See `protocol.py` for the frames.
+
+The command's value is clamped to +-9000 centidegrees, as CKBot's protocol says, then to the
+module's limits 0x1055/0x1056; 9001 makes the module slack. A wheel's speed beyond +-9000 is
+refused (EMCY 0x6320, reset by the next accepted command).
 """
 # canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
@@ -16,8 +22,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from pathlib import Path
 from typing import Final
 
+from canbench.firmware.canopen import sdo_abort
+from canbench.firmware.canopen.device import CanopenDevice
+from canbench.firmware.canopen.emcy import ERROR_REGISTER_GENERIC
+from canbench.firmware.canopen.nmt_slave import NmtState
+from canbench.firmware.canopen.object_dictionary import ReadHook, Value, WriteHook
+from canbench.firmware.canopen.sdo_abort import SdoAbort
 from canbench.firmware.ckbot.config import CkbotFirmwareParams, load_firmware_params
 from canbench.firmware.ckbot.control import (
     SLACK,
@@ -27,60 +40,58 @@ from canbench.firmware.ckbot.control import (
     SpeedLoop,
     TorqueSense,
 )
-from canbench.firmware.ckbot.object_dictionary import (
-    I16,
-    STRING4,
-    U8,
-    U16,
-    U32,
-    ObjectDictionary,
-    OdEntry,
-    SdoServer,
-)
 from canbench.firmware.ckbot.protocol import (
-    COMMAND,
-    COMMAND_BASE,
-    COMMAND_DLC,
-    EMCY_BASE,
-    ERROR_REGISTER_GENERIC,
-    HEARTBEAT,
-    HEARTBEAT_BASE,
-    NMT,
-    NMT_ID,
     POSITION_LIMIT_CDEG,
     POT_FAULTS,
-    SDO_REQUEST_BASE,
-    SDO_RESPONSE_BASE,
     SLACK_CDEG,
     SPEED_LIMIT,
     SPEED_UNITS_PER_RPM,
-    STATUS,
-    STATUS_BASE,
     STATUS_PERIOD_INDEX,
     STATUS_PERIOD_SUBINDEX,
     EmcyCode,
     ErrorFlag,
     ModuleMode,
     ModuleType,
-    NmtCommand,
-    NmtState,
-    SdoAbort,
     check_node_id,
-    emcy_payload,
 )
-from canbench.firmware.runtime.hal.can import Frame, data_frame
 from canbench.firmware.runtime.mcu import Mcu
-from canbench.firmware.runtime.task import FirmwareTask
 
 RAD_S_PER_SPEED_UNIT: Final = 2.0 * math.pi / 60.0 / SPEED_UNITS_PER_RPM
 INT16_MAX: Final = 0x7FFF
 HEARTBEAT_MIN_MS: Final = 50
 STATUS_MIN_MS: Final = 5
-PERIOD_MAX_MS: Final = 60_000
+MODULE_TYPE: Final = 0x1000
+PRODUCER_HEARTBEAT_TIME: Final = 0x1017
+COMMANDED_POSITION: Final = 0x1050
+MEASURED_POSITION: Final = 0x1051
+MEASURED_TORQUE: Final = 0x1052
+MOTOR_CURRENT: Final = 0x1053
+TORQUE_LIMIT: Final = 0x1054
+POSITION_MIN: Final = 0x1055
+POSITION_MAX: Final = 0x1056
+KP: Final = 0x1057
+KD: Final = 0x1058
+MODE: Final = 0x1060
+COMMANDED_SPEED: Final = 0x1061
+MEASURED_SPEED: Final = 0x1062
+ERROR_FLAGS: Final = 0x1070
+REJECTED_FRAMES: Final = 0x1071
+PROCESS_COMMAND: Final = 0x2100
+MEASURED_VALUE: Final = 0x2101
+U32_MASK: Final = 0xFFFFFFFF
+
+
+def eds_path() -> Path:
+    """The module's EDS (one for servo and wheel modules)."""
+    return Path(__file__).with_name("ckbot_module.eds")
 
 
 def _clamp_i16(value: float) -> int:
     return max(-INT16_MAX, min(INT16_MAX, round(value)))
+
+
+def _device_state(why: str) -> SdoAbort:
+    return SdoAbort(sdo_abort.CANNOT_TRANSFER_DEVICE_STATE, why)
 
 
 class CkbotModuleApp:
@@ -117,7 +128,6 @@ class CkbotModuleApp:
             self.type_string = wheel.type_string
             self.torque_limit_max_nm = wheel.torque_limit_max_nm
         # state
-        self.nmt_state = NmtState.OPERATIONAL
         self.mode = ModuleMode.SLACK
         limit = params.module.position_limit_cdeg
         self.position_min_cdeg = -limit
@@ -125,33 +135,38 @@ class CkbotModuleApp:
         self.target_cdeg = 0
         self.speed_units = 0
         self.errors = ErrorFlag.NONE
-        self.rejected_frames = 0
-        self.internal_errors = 0
-        self.emcy_sent = 0
+        self.refused_commands = 0  # commands the application refused (a broken pot, a range)
         self.demand: DriveDemand = SLACK
-        self.heartbeat_period_ms = params.module.heartbeat_period_ms
-        self.status_period_ms = params.module.status_period_ms
-        self.sdo = SdoServer(self._build_dictionary())
-        # wire: accept only what is addressed to this module
-        exact = 0x7FF
-        mcu.can.set_filters(
-            [
-                {"can_id": NMT_ID, "can_mask": exact, "extended": False},
-                {"can_id": COMMAND_BASE + node_id, "can_mask": exact, "extended": False},
-                {"can_id": SDO_REQUEST_BASE + node_id, "can_mask": exact, "extended": False},
-            ]
+        self.device = CanopenDevice(
+            mcu,
+            node_id,
+            eds_path(),
+            on_nmt_state=self._on_nmt_state,
+            on_publish=self._publish_status,
+            on_reset_communication=self._install_communication_hooks,
+            heartbeat_tail=lambda: bytes([self.kind, int(self.errors) & 0xFF]),
         )
-        self._send(HEARTBEAT_BASE, HEARTBEAT.pack(NmtState.INITIALISING, self.kind, 0))
+        self._setup_dictionary()
         self.loop = mcu.every(period_s, self.step, name="control", cost_s=params.module.loop_cost_s)
-        self._heartbeat_task: FirmwareTask | None = None
-        self._status_task: FirmwareTask | None = None
-        self._start_heartbeat()
-        self._start_status()
+
+    @property
+    def nmt_state(self) -> NmtState:
+        return self.device.nmt.state
+
+    @property
+    def rejected_frames(self) -> int:
+        return self.device.rejected_frames + self.refused_commands
+
+    @property
+    def internal_errors(self) -> int:
+        return self.device.internal_errors
 
     # -- the control loop ---------------------------------------------------------------------
     def step(self) -> None:
-        """One loop: receive; sample sensors; check; estimate; control; drive."""
-        self._receive()
+        """One loop: communicate; sample sensors; check; estimate; control; drive."""
+        self.device.poll()
+        if self.mcu.app is not self:
+            return  # an NMT reset node: this application is gone
         torque_nm = self.torque.update(self.current_adc.read_volts())
         if self.kind is ModuleType.SERVO:
             demand = self._servo_step(torque_nm)
@@ -200,89 +215,43 @@ class CkbotModuleApp:
         """A broken pot never becomes a torque: go slack, flag it, send the EMCY."""
         self.errors |= new_faults
         self.mode = ModuleMode.SLACK
-        self._emcy(EmcyCode.SENSOR, bytes([int(self.errors & POT_FAULTS)]))
+        flags = int(self.errors & POT_FAULTS)
+        self.device.emcy.signal(EmcyCode.SENSOR, ERROR_REGISTER_GENERIC, source=flags)
 
-    # -- receiving ----------------------------------------------------------------------------
-    def _receive(self) -> None:
-        for msg in self.mcu.can.drain():
-            try:
-                self._on_frame(msg)
-            except Exception:  # noqa: BLE001 - the receive path must survive anything
-                self.internal_errors += 1
-                self.rejected_frames += 1
-
-    def _on_frame(self, msg: Frame) -> None:
-        if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd:
-            self.rejected_frames += 1
-            return
-        arbitration_id = msg.arbitration_id
-        data = bytes(msg.data)
-        if arbitration_id == NMT_ID:
-            self._on_nmt(data)
-        elif self.nmt_state is NmtState.STOPPED:
-            self.rejected_frames += 1  # a stopped node answers only NMT
-        elif arbitration_id == COMMAND_BASE + self.node_id:
-            self._on_command(data)
-        elif arbitration_id == SDO_REQUEST_BASE + self.node_id:
-            response = self.sdo.on_request(data)
-            if response[:1] == b"\x80":
-                self.rejected_frames += 1
-            if response:
-                self._send(SDO_RESPONSE_BASE, response)
-        else:
-            self.rejected_frames += 1
-
-    def _on_nmt(self, data: bytes) -> None:
-        if len(data) != NMT.size:
-            self.rejected_frames += 1
-            return
-        command, target = NMT.unpack(data)
-        if target not in (0, self.node_id):
-            return  # addressed to another node: not ours, not refused
-        if command == NmtCommand.START:
-            self.nmt_state = NmtState.OPERATIONAL
-        elif command == NmtCommand.STOP:
-            self.nmt_state = NmtState.STOPPED
+    def _on_nmt_state(self, previous: NmtState, state: NmtState) -> None:
+        if state is NmtState.STOPPED:
             self.mode = ModuleMode.SLACK
-        elif command == NmtCommand.ENTER_PRE_OPERATIONAL:
-            self.nmt_state = NmtState.PRE_OPERATIONAL
-        elif command in (NmtCommand.RESET_NODE, NmtCommand.RESET_COMMUNICATION):
-            self.mcu.kernel.call_later(0.0, lambda: self.mcu.reset("nmt reset"))
-        else:
-            self.rejected_frames += 1
 
-    def _on_command(self, data: bytes) -> None:
-        if len(data) != COMMAND_DLC:
-            self._refuse(EmcyCode.PDO_LENGTH, data)
-            return
-        (value,) = COMMAND.unpack(data)
-        if value == SLACK_CDEG:
-            self.go_slack()
-            return
-        if self.kind is ModuleType.WHEEL:
-            if not -SPEED_LIMIT <= value <= SPEED_LIMIT:
-                self._refuse(EmcyCode.PARAMETER, data)
-                return
+    # -- the command message (RPDO1 -> 0x2100) --------------------------------------------------
+    def _on_command(self, value: Value) -> None:
+        command = int(value)
+        if command == SLACK_CDEG:
             self._accepted()
-            self.speed_units = value
-            self.mode = ModuleMode.MOTOR
-            return
-        if not -POSITION_LIMIT_CDEG <= value <= POSITION_LIMIT_CDEG:
-            self._refuse(EmcyCode.PARAMETER, data)
-            return
-        if self.monitor.faults:
-            self.rejected_frames += 1  # no position loop without a pot; the EMCY already said so
-            return
+            self.go_slack()
+        elif self.kind is ModuleType.WHEEL:
+            self._on_speed_command(command)
+        elif self.monitor.faults:
+            self._refuse_quietly("no position loop without a pot; the EMCY already said so")
+        else:
+            self._accepted()
+            self.set_target(max(-POSITION_LIMIT_CDEG, min(POSITION_LIMIT_CDEG, command)))
+
+    def _on_speed_command(self, command: int) -> None:
+        if not -SPEED_LIMIT <= command <= SPEED_LIMIT:
+            self.errors |= ErrorFlag.COMMAND_REFUSED
+            self.device.emcy.signal(EmcyCode.PARAMETER, ERROR_REGISTER_GENERIC, detail=command)
+            self._refuse_quietly(f"speed {command} beyond +-{SPEED_LIMIT}")
         self._accepted()
-        self.set_target(value)
+        self.speed_units = command
+        self.mode = ModuleMode.MOTOR
 
     def _accepted(self) -> None:
         self.errors &= ~ErrorFlag.COMMAND_REFUSED
+        self.device.emcy.clear(EmcyCode.PARAMETER)
 
-    def _refuse(self, code: EmcyCode, data: bytes) -> None:
-        self.rejected_frames += 1
-        self.errors |= ErrorFlag.COMMAND_REFUSED
-        self._emcy(code, data)
+    def _refuse_quietly(self, why: str) -> None:
+        self.refused_commands += 1
+        raise _device_state(why)
 
     # -- actions ------------------------------------------------------------------------------
     def set_target(self, centidegrees: int) -> None:
@@ -293,31 +262,17 @@ class CkbotModuleApp:
     def go_slack(self) -> None:
         self.mode = ModuleMode.SLACK
 
-    # -- sending ------------------------------------------------------------------------------
-    def _send(self, base: int, data: bytes) -> bool:
-        return self.mcu.can.send(data_frame(base + self.node_id, data))
+    def shutdown(self) -> None:
+        """The runtime stops the tasks; the bridge goes to its reset state with the outputs."""
+        self.demand = SLACK
 
-    def _emcy(self, code: EmcyCode, detail: bytes) -> None:
-        register = ERROR_REGISTER_GENERIC if self.errors & POT_FAULTS else 0
-        self.emcy_sent += 1
-        self._send(EMCY_BASE, emcy_payload(code, register, detail))
-
-    def send_heartbeat(self) -> None:
-        flags = int(self.errors) & 0xFF
-        self._send(HEARTBEAT_BASE, HEARTBEAT.pack(self.nmt_state, self.kind, flags))
-
-    def send_status(self) -> None:
-        if self.nmt_state is not NmtState.OPERATIONAL:
-            return
-        self._send(
-            STATUS_BASE,
-            STATUS.pack(
-                self._measured_value(),
-                _clamp_i16(self.torque.torque_nm * 1000.0),
-                self.mode,
-                int(self.errors) & 0xFF,
-            ),
-        )
+    # -- status (TPDO3) -----------------------------------------------------------------------
+    def _publish_status(self) -> None:
+        od = self.device.od
+        od.set(MEASURED_VALUE, 0, self._measured_value())
+        od.set(MEASURED_TORQUE, 0, _clamp_i16(self.torque.torque_nm * 1000.0))
+        od.set(MODE, 0, int(self.mode))
+        od.set(ERROR_FLAGS, 0, int(self.errors) & 0xFF)
 
     def _measured_value(self) -> int:
         """Status word 0: the pot angle (servo) or the measured speed (wheel)."""
@@ -326,278 +281,155 @@ class CkbotModuleApp:
         angle = self.position.angle_rad
         return SLACK_CDEG if angle is None else _clamp_i16(math.degrees(angle) * 100.0)
 
-    def _restart(
-        self, task: FirmwareTask | None, period_ms: int, step: Callable[[], None], name: str
-    ) -> FirmwareTask | None:
-        if task is not None:
-            task.stop()
-        if period_ms <= 0:
-            return None
-        return self.mcu.every(period_ms / 1000.0, step, name=name, cost_s=2e-5)
-
-    def _start_heartbeat(self) -> None:
-        self._heartbeat_task = self._restart(
-            self._heartbeat_task, self.heartbeat_period_ms, self.send_heartbeat, "heartbeat"
-        )
-
-    def _start_status(self) -> None:
-        self._status_task = self._restart(
-            self._status_task, self.status_period_ms, self.send_status, "status"
-        )
-
-    def shutdown(self) -> None:
-        """The runtime stops the tasks; the bridge goes to its reset state with the outputs."""
-        self.demand = SLACK
-
     # -- object dictionary --------------------------------------------------------------------
-    def _build_dictionary(self) -> ObjectDictionary:
-        od = ObjectDictionary()
-        servo = self.kind is ModuleType.SERVO
-        for entry in (
-            OdEntry(0x1000, 0, "module type", STRING4, lambda: self.type_string.encode("ascii")),
-            OdEntry(0x1001, 0, "error register", U8, self._error_register),
-            OdEntry(
-                0x1017,
-                0,
-                "heartbeat time ms",
-                U16,
-                lambda: self.heartbeat_period_ms,
-                self._set_heartbeat,
-                0,
-                PERIOD_MAX_MS,
-            ),
-            OdEntry(
-                0x1050,
-                0,
-                "commanded position cdeg",
-                I16,
-                self._commanded_position,
-                self._write_position,
-                -POSITION_LIMIT_CDEG,
-                SLACK_CDEG,
-            ),
-            OdEntry(0x1051, 0, "measured position cdeg", I16, self._measured_position),
-            OdEntry(
-                0x1052,
-                0,
-                "measured torque mNm",
-                I16,
-                lambda: _clamp_i16(self.torque.torque_nm * 1000.0),
-            ),
-            OdEntry(
-                0x1053,
-                0,
-                "motor current mA",
-                I16,
-                lambda: _clamp_i16(self.torque.current_a * 1000.0),
-            ),
-            OdEntry(
-                0x1054,
-                0,
-                "torque limit mNm",
-                U16,
-                self._torque_limit_mnm,
-                self._set_torque_limit,
-                1,
-                round(self.torque_limit_max_nm * 1000.0),
-            ),
-            OdEntry(
-                0x1060,
-                0,
-                "mode",
-                U8,
-                lambda: int(self.mode),
-                self._set_mode,
-                0,
-                max(ModuleMode),
-            ),
-            OdEntry(
-                0x1061,
-                0,
-                "commanded speed rpm*45",
-                I16,
-                lambda: self.speed_units,
-                self._write_speed,
-                -SPEED_LIMIT,
-                SPEED_LIMIT,
-            ),
-            OdEntry(
-                0x1062,
-                0,
-                "measured speed rpm*45",
-                I16,
-                lambda: (
-                    _clamp_i16(self.speed.speed_rad_s / RAD_S_PER_SPEED_UNIT)
-                    if not servo
-                    else _clamp_i16(self.position.speed_rad_s / RAD_S_PER_SPEED_UNIT)
-                ),
-            ),
-            OdEntry(
-                0x1070,
-                0,
-                "error flags",
-                U8,
-                lambda: int(self.errors) & 0xFF,
-                self._clear_errors,
-                0,
-                0,
-            ),
-            OdEntry(0x1071, 0, "rejected frames", U32, lambda: self.rejected_frames & 0xFFFFFFFF),
-            OdEntry(
-                STATUS_PERIOD_INDEX,
-                STATUS_PERIOD_SUBINDEX,
-                "status period ms",
-                U16,
-                lambda: self.status_period_ms,
-                self._set_status_period,
-                0,
-                PERIOD_MAX_MS,
-            ),
-        ):
-            od.add(entry)
-        if servo:
-            for entry in (
-                OdEntry(
-                    0x1055,
-                    0,
-                    "position min cdeg",
-                    I16,
-                    lambda: self.position_min_cdeg,
-                    self._set_position_min,
-                    -POSITION_LIMIT_CDEG,
-                    POSITION_LIMIT_CDEG,
-                ),
-                OdEntry(
-                    0x1056,
-                    0,
-                    "position max cdeg",
-                    I16,
-                    lambda: self.position_max_cdeg,
-                    self._set_position_max,
-                    -POSITION_LIMIT_CDEG,
-                    POSITION_LIMIT_CDEG,
-                ),
-                OdEntry(
-                    0x1057,
-                    0,
-                    "kp mNm/rad",
-                    U16,
-                    lambda: round(self.position.kp_nm_per_rad * 1e3),
-                    self._set_kp,
-                    0,
-                    20_000,
-                ),
-                OdEntry(
-                    0x1058,
-                    0,
-                    "kd mNm s/rad",
-                    U16,
-                    lambda: round(self.position.kd_nm_s_per_rad * 1e3),
-                    self._set_kd,
-                    0,
-                    2_000,
-                ),
-            ):
-                od.add(entry)
-        return od
+    def _setup_dictionary(self) -> None:
+        od = self.device.od
+        od.set(MODULE_TYPE, 0, self.type_string.encode("ascii"))
+        self._install_communication_hooks()
+        self._serve(COMMANDED_POSITION, self._commanded_position, self._write_position)
+        self._serve(MEASURED_POSITION, self._measured_position)
+        self._serve(MEASURED_TORQUE, lambda: _clamp_i16(self.torque.torque_nm * 1000.0))
+        self._serve(MOTOR_CURRENT, lambda: _clamp_i16(self.torque.current_a * 1000.0))
+        self._serve(TORQUE_LIMIT, self._torque_limit_mnm, self._set_torque_limit)
+        self._serve(MODE, lambda: int(self.mode), self._set_mode)
+        self._serve(COMMANDED_SPEED, lambda: self.speed_units, self._write_speed)
+        self._serve(MEASURED_SPEED, self._measured_speed)
+        self._serve(ERROR_FLAGS, lambda: int(self.errors) & 0xFF, self._clear_errors)
+        self._serve(REJECTED_FRAMES, lambda: self.rejected_frames & U32_MASK)
+        self._serve(MEASURED_VALUE, self._measured_value)
+        od.set_hook(PROCESS_COMMAND, 0, self._on_command)
+        self._serve(POSITION_MIN, self._servo_only(lambda: self.position_min_cdeg), self._set_min)
+        self._serve(POSITION_MAX, self._servo_only(lambda: self.position_max_cdeg), self._set_max)
+        self._serve(KP, self._servo_only(self._kp), self._set_kp)
+        self._serve(KD, self._servo_only(self._kd), self._set_kd)
 
-    def _error_register(self) -> int:
-        return ERROR_REGISTER_GENERIC if self.errors & POT_FAULTS else 0
+    def _serve(self, index: int, read: ReadHook, write: WriteHook | None = None) -> None:
+        od = self.device.od
+        od.set_read_hook(index, 0, read)
+        if write is not None:
+            od.set_hook(index, 0, write)
 
-    def _commanded_position(self) -> int | SdoAbort:
+    def _install_communication_hooks(self) -> None:
+        """Hooks on the communication area (set again after a reset communication)."""
+        od = self.device.od
+        od.set_hook(PRODUCER_HEARTBEAT_TIME, 0, self._set_heartbeat)
+        status_hook = od.entry(STATUS_PERIOD_INDEX, STATUS_PERIOD_SUBINDEX).hook
+
+        def set_status_period(value: Value) -> None:
+            if 0 < int(value) < STATUS_MIN_MS:
+                raise SdoAbort(sdo_abort.VALUE_TOO_LOW, f"status period below {STATUS_MIN_MS} ms")
+            if status_hook is not None:
+                status_hook(value)
+
+        od.set_hook(STATUS_PERIOD_INDEX, STATUS_PERIOD_SUBINDEX, set_status_period)
+
+    def _set_heartbeat(self, value: Value) -> None:
+        if 0 < int(value) < HEARTBEAT_MIN_MS:
+            raise SdoAbort(sdo_abort.VALUE_TOO_LOW, f"heartbeat below {HEARTBEAT_MIN_MS} ms")
+        self.device.heartbeat.set_period_ms(int(value))
+
+    def _servo_only(self, read: Callable[[], int]) -> ReadHook:
+        def servo_read() -> Value:
+            if self.kind is not ModuleType.SERVO:
+                raise _device_state("a wheel module has no position loop")
+            return read()
+
+        return servo_read
+
+    def _commanded_position(self) -> Value:
         if self.kind is ModuleType.WHEEL:
-            return SdoAbort.DEVICE_STATE
+            raise _device_state("a wheel module takes speeds")
         return SLACK_CDEG if self.mode is ModuleMode.SLACK else self.target_cdeg
 
-    def _measured_position(self) -> int | SdoAbort:
+    def _measured_position(self) -> Value:
         if self.kind is ModuleType.WHEEL:
             degrees = math.degrees(self.speed.angle_rad) % 360.0
             return _clamp_i16((degrees - 360.0 if degrees >= 180.0 else degrees) * 100.0)
         if self.monitor.faults or self.position.angle_rad is None:
-            return SdoAbort.DEVICE_STATE  # no trustworthy angle: say so, do not invent one
+            raise _device_state("no trustworthy angle")  # say so, do not invent one
         return _clamp_i16(math.degrees(self.position.angle_rad) * 100.0)
 
-    def _write_position(self, value: int) -> SdoAbort | None:
+    def _measured_speed(self) -> Value:
+        loop = self.speed if self.kind is ModuleType.WHEEL else self.position
+        return _clamp_i16(loop.speed_rad_s / RAD_S_PER_SPEED_UNIT)
+
+    def _write_position(self, value: Value) -> None:
         if self.kind is ModuleType.WHEEL:
-            return SdoAbort.DEVICE_STATE
-        if value == SLACK_CDEG:
+            raise _device_state("a wheel module takes speeds")
+        if int(value) == SLACK_CDEG:
             self.go_slack()
-            return None
+            return
         if self.monitor.faults:
-            return SdoAbort.DEVICE_STATE
-        self.set_target(value)
-        return None
+            raise _device_state("no position loop without a pot")
+        self.set_target(int(value))
 
-    def _write_speed(self, value: int) -> SdoAbort | None:
+    def _write_speed(self, value: Value) -> None:
         if self.kind is ModuleType.SERVO:
-            return SdoAbort.DEVICE_STATE  # hard stops: a servo module has no motor mode
-        self.speed_units = value
+            raise _device_state("hard stops: a servo module has no motor mode")
+        self.speed_units = int(value)
         self.mode = ModuleMode.MOTOR
-        return None
 
-    def _set_mode(self, value: int) -> SdoAbort | None:
-        mode = ModuleMode(value)
+    def _set_mode(self, value: Value) -> None:
+        mode = ModuleMode(int(value))
         if mode is ModuleMode.MOTOR and self.kind is ModuleType.SERVO:
-            return SdoAbort.DEVICE_STATE
+            raise _device_state("a servo module has no motor mode")
         if mode is ModuleMode.POSITION and self.kind is ModuleType.WHEEL:
-            return SdoAbort.DEVICE_STATE
+            raise _device_state("a wheel module has no position loop")
         if mode is ModuleMode.POSITION and self.monitor.faults:
-            return SdoAbort.DEVICE_STATE
+            raise _device_state("no position loop without a pot")
         if mode is ModuleMode.POSITION and self.position.angle_rad is not None:
             self.set_target(_clamp_i16(math.degrees(self.position.angle_rad) * 100.0))
         self.mode = mode
-        return None
 
-    def _torque_limit_mnm(self) -> int:
-        loop = self.position if self.kind is ModuleType.SERVO else self.speed
-        return round(loop.torque_limit_nm * 1000.0)
+    def _loop(self) -> PositionLoop | SpeedLoop:
+        return self.position if self.kind is ModuleType.SERVO else self.speed
 
-    def _set_torque_limit(self, value: int) -> None:
-        loop = self.position if self.kind is ModuleType.SERVO else self.speed
-        loop.torque_limit_nm = value / 1000.0
+    def _torque_limit_mnm(self) -> Value:
+        return round(self._loop().torque_limit_nm * 1000.0)
 
-    def _set_position_min(self, value: int) -> SdoAbort | None:
-        if value > self.position_max_cdeg:
-            return SdoAbort.VALUE_TOO_HIGH
-        self.position_min_cdeg = value
-        self.target_cdeg = max(value, self.target_cdeg)
-        return None
+    def _set_torque_limit(self, value: Value) -> None:
+        if int(value) > round(self.torque_limit_max_nm * 1000.0):
+            raise SdoAbort(sdo_abort.VALUE_TOO_HIGH, "beyond the electronics' current limit")
+        self._loop().torque_limit_nm = int(value) / 1000.0
 
-    def _set_position_max(self, value: int) -> SdoAbort | None:
-        if value < self.position_min_cdeg:
-            return SdoAbort.VALUE_TOO_LOW
-        self.position_max_cdeg = value
-        self.target_cdeg = min(value, self.target_cdeg)
-        return None
+    def _set_min(self, value: Value) -> None:
+        if self.kind is not ModuleType.SERVO:
+            raise _device_state("a wheel module has no position limits")
+        if int(value) > self.position_max_cdeg:
+            raise SdoAbort(sdo_abort.VALUE_TOO_HIGH, "above the upper limit")
+        self.position_min_cdeg = int(value)
+        self.target_cdeg = max(int(value), self.target_cdeg)
 
-    def _set_kp(self, value: int) -> None:
-        self.position.kp_nm_per_rad = value / 1000.0
+    def _set_max(self, value: Value) -> None:
+        if self.kind is not ModuleType.SERVO:
+            raise _device_state("a wheel module has no position limits")
+        if int(value) < self.position_min_cdeg:
+            raise SdoAbort(sdo_abort.VALUE_TOO_LOW, "below the lower limit")
+        self.position_max_cdeg = int(value)
+        self.target_cdeg = min(int(value), self.target_cdeg)
 
-    def _set_kd(self, value: int) -> None:
-        self.position.kd_nm_s_per_rad = value / 1000.0
+    def _kp(self) -> int:
+        return round(self.position.kp_nm_per_rad * 1e3)
 
-    def _clear_errors(self, _value: int) -> None:
+    def _kd(self) -> int:
+        return round(self.position.kd_nm_s_per_rad * 1e3)
+
+    def _set_kp(self, value: Value) -> None:
+        if self.kind is not ModuleType.SERVO:
+            raise _device_state("a wheel module has no position loop")
+        self.position.kp_nm_per_rad = int(value) / 1000.0
+
+    def _set_kd(self, value: Value) -> None:
+        if self.kind is not ModuleType.SERVO:
+            raise _device_state("a wheel module has no position loop")
+        self.position.kd_nm_s_per_rad = int(value) / 1000.0
+
+    def _clear_errors(self, _value: Value) -> None:
         """Writing 0 clears latched faults; a pot still broken is declared again next loop."""
-        had_faults = bool(self.errors & POT_FAULTS)
         self.errors = ErrorFlag.NONE
         if self.kind is ModuleType.SERVO:
             self.monitor.clear()
-        if had_faults:
-            self._send(EMCY_BASE, emcy_payload(EmcyCode.NO_ERROR, 0))
-
-    def _set_heartbeat(self, value: int) -> SdoAbort | None:
-        if 0 < value < HEARTBEAT_MIN_MS:
-            return SdoAbort.VALUE_TOO_LOW
-        self.heartbeat_period_ms = value
-        self._start_heartbeat()
-        return None
-
-    def _set_status_period(self, value: int) -> SdoAbort | None:
-        if 0 < value < STATUS_MIN_MS:
-            return SdoAbort.VALUE_TOO_LOW
-        self.status_period_ms = value
-        self._start_status()
-        return None
+        self.device.emcy.clear(EmcyCode.SENSOR)
 
 
 def ckbot_module(

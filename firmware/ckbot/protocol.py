@@ -9,18 +9,22 @@ published:
 | identifier   | frame                                  | layout                                   |
 | ------------ | -------------------------------------- | ---------------------------------------- |
 | 0x000        | NMT command (CiA 301)                  | command u8, node id u8 (0 = all)         |
-| 0x080 + id   | module error: CiA 301 EMCY             | code u16, error register u8, detail u8.. |
+| 0x080 + id   | module error: CiA 301 EMCY             | code u16, error register u8, source u8.. |
 | 0x100 + id   | command (position or speed)            | int16 LE                                 |
 | 0x380 + id   | status (a TPDO3), off until 0x1802:05  | pos i16 cdeg, torque i16 mN m, mode, err |
-| 0x580 + id   | SDO response (CiA 301 expedited)       | cs, index u16, subindex, 4 data bytes    |
+| 0x580 + id   | SDO response (CiA 301)                 | cs, index u16, subindex, 4 data bytes    |
 | 0x600 + id   | SDO request                            | as above                                 |
 | 0x700 + id   | heartbeat                              | NMT state u8, module type u8, errors u8  |
 
 Heartbeat byte 0 is the CiA 301 NMT state, so CANopen heartbeat consumers read it too. The
-object dictionary is reached by CiA 301 expedited SDO with the standard abort codes, so the
-python `canopen` SdoClient reads and writes a module. A command that is not two bytes is refused
-with EMCY 0x8210 (PDO length error); a value outside -9000..9001 (or +-9000 for a speed) with
-EMCY 0x6320 (parameter error). Everything here is plain `struct`: no per-frame cantools.
+module runs the common CANopen stack (`firmware/canopen`) on its EDS (`ckbot_module.eds`): the
+object dictionary is reached by CiA 301 SDO (expedited, segmented, block) with the standard abort
+codes (`firmware/canopen/sdo_abort.py`), so the python `canopen` SdoClient reads and writes a
+module. The command is the module's RPDO1: one shorter than two bytes is not processed (EMCY
+0x8210), a longer one is used from its first two (EMCY 0x8220), each reset by the next good one;
+a position beyond +-9000 is clamped to it; a speed beyond +-9000 is refused with EMCY 0x6320. EMCY
+bytes 3-7 are the stack's: source (the pot fault flags), detail i16, ms since boot. Everything
+here is plain `struct`: no per-frame cantools. The SDO helpers below are the host's (client).
 """
 
 from __future__ import annotations
@@ -29,7 +33,6 @@ import enum
 import struct
 
 from canbench.firmware.canopen import cob_id, sdo_server
-from canbench.firmware.canopen import sdo_abort as abort_codes
 
 # NMT states and commands are the CiA 301 ones; re-exported for the CKBot host and firmware
 from canbench.firmware.canopen.nmt_slave import NmtCommand as NmtCommand
@@ -111,7 +114,7 @@ class ErrorFlag(enum.IntFlag):
 
 POT_FAULTS = ErrorFlag.POT_OPEN | ErrorFlag.POT_NOISY
 
-# -- SDO (CiA 301 expedited) ----------------------------------------------------------------
+# -- SDO client requests (CiA 301 expedited), for the host -------------------------------------
 SDO_DLC = 8
 SDO_CCS_DOWNLOAD = 0x20  # client: initiate download (write)
 SDO_CCS_UPLOAD = 0x40  # client: initiate upload (read)
@@ -121,23 +124,6 @@ SDO_SCS_UPLOAD = 0x40  # server: upload response
 SDO_SCS_DOWNLOAD = sdo_server.SCS_INITIATE_DOWNLOAD_RESPONSE
 SDO_EXPEDITED = sdo_server.FLAG_EXPEDITED
 SDO_SIZE_INDICATED = sdo_server.FLAG_SIZE_INDICATED
-
-
-class SdoAbort(enum.IntEnum):
-    """The CiA 301 abort codes a module answers with (values from canopen/abort_codes.py)."""
-
-    TIMEOUT = abort_codes.SDO_PROTOCOL_TIMED_OUT
-    BAD_COMMAND = abort_codes.COMMAND_SPECIFIER_NOT_VALID
-    WRITE_ONLY = abort_codes.READ_OF_WRITE_ONLY
-    READ_ONLY = abort_codes.WRITE_TO_READ_ONLY
-    NO_OBJECT = abort_codes.OBJECT_DOES_NOT_EXIST
-    LENGTH = abort_codes.DATA_TYPE_LENGTH_MISMATCH
-    NO_SUBINDEX = abort_codes.SUB_INDEX_DOES_NOT_EXIST
-    VALUE_RANGE = abort_codes.VALUE_RANGE_EXCEEDED
-    VALUE_TOO_HIGH = abort_codes.VALUE_TOO_HIGH
-    VALUE_TOO_LOW = abort_codes.VALUE_TOO_LOW
-    GENERAL = abort_codes.GENERAL_ERROR
-    DEVICE_STATE = abort_codes.CANNOT_TRANSFER_DEVICE_STATE
 
 
 def sdo_upload_request(index: int, subindex: int = 0) -> bytes:
