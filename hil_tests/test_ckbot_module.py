@@ -426,3 +426,31 @@ def test_the_canopen_library_reads_a_module():
         network.disconnect()
         r.close()
     assert set(threading.enumerate()) <= threads_before
+
+
+def test_the_canopen_library_uses_segmented_and_block_transfers_on_a_module():
+    """The common stack's SDO server on a CKBot module: 0x1008 by segmented and by block upload,
+    a 100-byte domain by segmented and by block download, as on a drive."""
+    r = Rig()
+    network = canopen.Network()
+    network.connect(interface="canbench", channel="ckbot", bitrate=250_000, world=r.world)
+    try:
+        node = network.add_node(SERVO_ID, canopen.objectdictionary.ObjectDictionary())
+        # lockstep: the library's Notifier runs virtual time until the next frame, and on a quiet
+        # wire that is the next heartbeat; at 50 ms the client answers well within the server's
+        # 1 s SDO timeout (at 1 s it would race it)
+        node.sdo.download(0x1017, 0, struct.pack("<H", 50))
+        name = b"CKBot module (ModLab, simulated)"
+        assert node.sdo.upload(0x1008, 0) == name
+        with node.sdo.open(0x1008, 0, "rb", block_transfer=True) as stream:
+            assert stream.read() == name
+        data = bytes(range(100))
+        node.sdo.download(0x2102, 0, data)
+        assert node.sdo.upload(0x2102, 0) == data
+        with node.sdo.open(0x2102, 0, "wb", size=100, block_transfer=True) as stream:
+            stream.write(data[::-1])
+        with node.sdo.open(0x2102, 0, "rb", block_transfer=True) as stream:
+            assert stream.read() == data[::-1]
+    finally:
+        network.disconnect()
+        r.close()
