@@ -95,23 +95,29 @@ class Entry:
         return 8 * self.codec.size
 
 
-def _bytes_entry_of(var: ODVariable, data_type: int) -> Entry:
-    raw = var.default if var.default is not None else b""
-    default = raw.encode("ascii") if isinstance(raw, str) else bytes(raw)
+def _entry(var: ODVariable, data_type: int, codec: struct.Struct, default: Value) -> Entry:
     return Entry(
         index=var.index,
         subindex=var.subindex,
         name=var.name,
         data_type=data_type,
         access=var.access_type,
-        codec=NO_CODEC,
+        codec=codec,
         low=0,
         high=0,
         default=default,
         value=default,
-        pdo_mappable=False,
-        max_bytes=len(default) if default and data_type != dt.DOMAIN else DOMAIN_MAX_BYTES,
+        pdo_mappable=bool(var.pdo_mappable),
     )
+
+
+def _bytes_entry_of(var: ODVariable, data_type: int) -> Entry:
+    raw = var.default if var.default is not None else b""
+    default = raw.encode("ascii") if isinstance(raw, str) else bytes(raw)
+    entry = _entry(var, data_type, NO_CODEC, default)
+    entry.pdo_mappable = False
+    entry.max_bytes = len(default) if default and data_type != dt.DOMAIN else DOMAIN_MAX_BYTES
+    return entry
 
 
 def _entry_of(var: ODVariable) -> Entry:
@@ -123,22 +129,10 @@ def _entry_of(var: ODVariable) -> Entry:
         shown = "missing" if data_type is None else f"0x{data_type:04X}"
         raise EdsError(f"0x{var.index:04X}sub{var.subindex}: data type {shown} not supported")
     code, _, low, high = spec
-    low = var.min if var.min is not None else low
-    high = var.max if var.max is not None else high
-    default = var.default if var.default is not None else 0
-    return Entry(
-        index=var.index,
-        subindex=var.subindex,
-        name=var.name,
-        data_type=data_type,
-        access=var.access_type,
-        codec=struct.Struct("<" + code),
-        low=low,
-        high=high,
-        default=default,
-        value=default,
-        pdo_mappable=bool(var.pdo_mappable),
-    )
+    entry = _entry(var, data_type, struct.Struct("<" + code), var.default or 0)
+    entry.low = var.min if var.min is not None else low
+    entry.high = var.max if var.max is not None else high
+    return entry
 
 
 #: parsed EDS files by content: the EDS is the firmware image's constant data, so a node that
