@@ -87,6 +87,7 @@ def test_canopen_writes_a_100_byte_domain_by_segmented_and_by_block_download(dri
             sdo_abort.VALUE_TOO_HIGH,
         ),
         (lambda n: n.sdo.download(0x1029, 1, b"\x03"), sdo_abort.VALUE_TOO_HIGH),
+        (lambda n: n.sdo.download(0x2000, 3, b"\x00"), sdo_abort.VALUE_TOO_LOW),
     ],
 )
 def test_canopen_sees_the_abort_code_of_each_refused_access(drive_client, access, code):
@@ -178,7 +179,7 @@ def test_a_lost_block_segment_is_acknowledged_short_and_sent_again(bench):
     bench.send(cob_id.SDO_RX_BASE + NODE, bytes([1]) + data[7:14])
     assert bench.sdo(bytes([0x82]) + data[14:21])[:2] == bytes([0xA2, 2])
     assert bench.sdo(struct.pack("<BH5x", 0xC1, crc16_ccitt(data)))[0] == 0xA1
-    assert bench.app.device.od.get(HOST_DATA) == data
+    assert bench.app.device.od.get_bytes(HOST_DATA) == data
 
 
 def test_block_upload_below_the_protocol_switch_threshold_is_an_ordinary_upload(bench):

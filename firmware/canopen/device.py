@@ -160,7 +160,7 @@ class CanopenDevice:
         self.consumer.configure(entries)
         self._rebuild_routes()
 
-    def _write_sync_cob(self, value: int | float | bytes) -> None:
+    def _write_sync_cob(self, value: int | float) -> None:
         self._rebuild_routes(sync_cob=int(value) & COB_ID_MASK_11BIT)
 
     def _rebuild_routes(self, sync_cob: int | None = None) -> None:

@@ -53,7 +53,8 @@ READABLE = frozenset({"ro", "rw", "rwr", "rww", "const"})
 WRITABLE = frozenset({"rw", "wo", "rwr", "rww"})
 
 Value = int | float | bytes
-WriteHook = Callable[[Value], None]
+WriteHook = Callable[[int | float], None]  # a number's write hook
+BytesWriteHook = Callable[[bytes], None]  # a string's or domain's
 ReadHook = Callable[[], Value]
 
 
@@ -78,6 +79,7 @@ class Entry:
     pdo_mappable: bool
     max_bytes: int = 0  # a byte string's buffer; 0 for a number
     hook: WriteHook | None = field(default=None, repr=False)
+    bytes_hook: BytesWriteHook | None = field(default=None, repr=False)
     read_hook: ReadHook | None = field(default=None, repr=False)
 
     @property
@@ -205,13 +207,26 @@ class ObjectDictionary:
         """`hook(value)` runs on every remote write before it is stored; it may raise SdoAbort."""
         self.entry(index, subindex).hook = hook
 
+    def set_bytes_hook(self, index: int, subindex: int, hook: BytesWriteHook | None) -> None:
+        """As `set_hook`, for a string or domain entry: `hook(data)` before it is stored."""
+        self.entry(index, subindex).bytes_hook = hook
+
     def set_read_hook(self, index: int, subindex: int, hook: ReadHook | None) -> None:
         """`hook()` gives the value of every remote read (stored first); it may raise SdoAbort."""
         self.entry(index, subindex).read_hook = hook
 
     # -- local access (the application) ---------------------------------------------------------
-    def get(self, index: int, subindex: int = 0) -> Value:
-        return self.entry(index, subindex).value
+    def get(self, index: int, subindex: int = 0) -> int | float:
+        value = self.entry(index, subindex).value
+        if isinstance(value, bytes):
+            raise TypeError(f"0x{index:04X}sub{subindex} holds bytes: read it with get_bytes")
+        return value
+
+    def get_bytes(self, index: int, subindex: int = 0) -> bytes:
+        value = self.entry(index, subindex).value
+        if not isinstance(value, bytes):
+            raise TypeError(f"0x{index:04X}sub{subindex} holds a number: read it with get")
+        return value
 
     def set(self, index: int, subindex: int, value: Value) -> None:
         self.entry(index, subindex).value = value
@@ -268,7 +283,10 @@ class ObjectDictionary:
         self._store(entry, value)
 
     def _store(self, entry: Entry, value: Value) -> None:
-        if entry.hook is not None:
+        if isinstance(value, bytes):
+            if entry.bytes_hook is not None:
+                entry.bytes_hook(value)
+        elif entry.hook is not None:
             entry.hook(value)
         entry.value = value
 

@@ -202,7 +202,7 @@ class Tpdo(_Pdo):
         self.od.set_hook(self.comm_index, subindex, lambda v: self._set_timer(subindex, v))
         return int(self.od.get(self.comm_index, subindex)) * unit_s
 
-    def _set_timer(self, subindex: int, value: int | float | bytes) -> None:
+    def _set_timer(self, subindex: int, value: int | float) -> None:
         if subindex == SUB_INHIBIT_TIME:
             self._check_unlocked()
             self.inhibit_s = int(value) * INHIBIT_UNIT_S

@@ -42,10 +42,10 @@ class SyncMonitor:
             od.set_hook(COMMUNICATION_CYCLE_PERIOD, 0, self._set_period)
         self._last_s = None
 
-    def _set_overflow(self, value: int | float | bytes) -> None:
+    def _set_overflow(self, value: int | float) -> None:
         self.expected_dlc = 1 if int(value) > 0 else 0
 
-    def _set_period(self, value: int | float | bytes) -> None:
+    def _set_period(self, value: int | float) -> None:
         self.timeout_s = TIMEOUT_PERIODS * int(value) / US_PER_S
 
     def on_sync(self, dlc: int, now_s: float) -> bool:

@@ -223,7 +223,7 @@ class CkbotModuleApp:
             self.mode = ModuleMode.SLACK
 
     # -- the command message (RPDO1 -> 0x2100) --------------------------------------------------
-    def _on_command(self, value: Value) -> None:
+    def _on_command(self, value: int | float) -> None:
         command = int(value)
         if command == SLACK_CDEG:
             self._accepted()
@@ -231,7 +231,7 @@ class CkbotModuleApp:
         elif self.kind is ModuleType.WHEEL:
             self._on_speed_command(command)
         elif self.monitor.faults:
-            self._refuse_quietly("no position loop without a pot; the EMCY already said so")
+            raise self._refusal("no position loop without a pot; the EMCY already said so")
         else:
             self._accepted()
             self.set_target(max(-POSITION_LIMIT_CDEG, min(POSITION_LIMIT_CDEG, command)))
@@ -240,7 +240,7 @@ class CkbotModuleApp:
         if not -SPEED_LIMIT <= command <= SPEED_LIMIT:
             self.errors |= ErrorFlag.COMMAND_REFUSED
             self.device.emcy.signal(EmcyCode.PARAMETER, ERROR_REGISTER_GENERIC, detail=command)
-            self._refuse_quietly(f"speed {command} beyond +-{SPEED_LIMIT}")
+            raise self._refusal(f"speed {command} beyond +-{SPEED_LIMIT}")
         self._accepted()
         self.speed_units = command
         self.mode = ModuleMode.MOTOR
@@ -249,9 +249,10 @@ class CkbotModuleApp:
         self.errors &= ~ErrorFlag.COMMAND_REFUSED
         self.device.emcy.clear(EmcyCode.PARAMETER)
 
-    def _refuse_quietly(self, why: str) -> None:
+    def _refusal(self, why: str) -> SdoAbort:
+        """A command the application refuses: counted; the RPDO drops it (and counts it too)."""
         self.refused_commands += 1
-        raise _device_state(why)
+        return _device_state(why)
 
     # -- actions ------------------------------------------------------------------------------
     def set_target(self, centidegrees: int) -> None:
@@ -315,7 +316,7 @@ class CkbotModuleApp:
         od.set_hook(PRODUCER_HEARTBEAT_TIME, 0, self._set_heartbeat)
         status_hook = od.entry(STATUS_PERIOD_INDEX, STATUS_PERIOD_SUBINDEX).hook
 
-        def set_status_period(value: Value) -> None:
+        def set_status_period(value: int | float) -> None:
             if 0 < int(value) < STATUS_MIN_MS:
                 raise SdoAbort(sdo_abort.VALUE_TOO_LOW, f"status period below {STATUS_MIN_MS} ms")
             if status_hook is not None:
@@ -323,7 +324,7 @@ class CkbotModuleApp:
 
         od.set_hook(STATUS_PERIOD_INDEX, STATUS_PERIOD_SUBINDEX, set_status_period)
 
-    def _set_heartbeat(self, value: Value) -> None:
+    def _set_heartbeat(self, value: int | float) -> None:
         if 0 < int(value) < HEARTBEAT_MIN_MS:
             raise SdoAbort(sdo_abort.VALUE_TOO_LOW, f"heartbeat below {HEARTBEAT_MIN_MS} ms")
         self.device.heartbeat.set_period_ms(int(value))
@@ -353,7 +354,7 @@ class CkbotModuleApp:
         loop = self.speed if self.kind is ModuleType.WHEEL else self.position
         return _clamp_i16(loop.speed_rad_s / RAD_S_PER_SPEED_UNIT)
 
-    def _write_position(self, value: Value) -> None:
+    def _write_position(self, value: int | float) -> None:
         if self.kind is ModuleType.WHEEL:
             raise _device_state("a wheel module takes speeds")
         if int(value) == SLACK_CDEG:
@@ -363,13 +364,13 @@ class CkbotModuleApp:
             raise _device_state("no position loop without a pot")
         self.set_target(int(value))
 
-    def _write_speed(self, value: Value) -> None:
+    def _write_speed(self, value: int | float) -> None:
         if self.kind is ModuleType.SERVO:
             raise _device_state("hard stops: a servo module has no motor mode")
         self.speed_units = int(value)
         self.mode = ModuleMode.MOTOR
 
-    def _set_mode(self, value: Value) -> None:
+    def _set_mode(self, value: int | float) -> None:
         mode = ModuleMode(int(value))
         if mode is ModuleMode.MOTOR and self.kind is ModuleType.SERVO:
             raise _device_state("a servo module has no motor mode")
@@ -387,12 +388,12 @@ class CkbotModuleApp:
     def _torque_limit_mnm(self) -> Value:
         return round(self._loop().torque_limit_nm * 1000.0)
 
-    def _set_torque_limit(self, value: Value) -> None:
+    def _set_torque_limit(self, value: int | float) -> None:
         if int(value) > round(self.torque_limit_max_nm * 1000.0):
             raise SdoAbort(sdo_abort.VALUE_TOO_HIGH, "beyond the electronics' current limit")
         self._loop().torque_limit_nm = int(value) / 1000.0
 
-    def _set_min(self, value: Value) -> None:
+    def _set_min(self, value: int | float) -> None:
         if self.kind is not ModuleType.SERVO:
             raise _device_state("a wheel module has no position limits")
         if int(value) > self.position_max_cdeg:
@@ -400,7 +401,7 @@ class CkbotModuleApp:
         self.position_min_cdeg = int(value)
         self.target_cdeg = max(int(value), self.target_cdeg)
 
-    def _set_max(self, value: Value) -> None:
+    def _set_max(self, value: int | float) -> None:
         if self.kind is not ModuleType.SERVO:
             raise _device_state("a wheel module has no position limits")
         if int(value) < self.position_min_cdeg:
@@ -414,17 +415,17 @@ class CkbotModuleApp:
     def _kd(self) -> int:
         return round(self.position.kd_nm_s_per_rad * 1e3)
 
-    def _set_kp(self, value: Value) -> None:
+    def _set_kp(self, value: int | float) -> None:
         if self.kind is not ModuleType.SERVO:
             raise _device_state("a wheel module has no position loop")
         self.position.kp_nm_per_rad = int(value) / 1000.0
 
-    def _set_kd(self, value: Value) -> None:
+    def _set_kd(self, value: int | float) -> None:
         if self.kind is not ModuleType.SERVO:
             raise _device_state("a wheel module has no position loop")
         self.position.kd_nm_s_per_rad = int(value) / 1000.0
 
-    def _clear_errors(self, _value: Value) -> None:
+    def _clear_errors(self, _value: int | float) -> None:
         """Writing 0 clears latched faults; a pot still broken is declared again next loop."""
         self.errors = ErrorFlag.NONE
         if self.kind is ModuleType.SERVO:
