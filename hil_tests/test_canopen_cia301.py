@@ -117,8 +117,18 @@ def test_rpdo_length_errors_raise_8210_or_8220_and_the_next_good_rpdo_resets_the
     assert (od.get(0x6040), od.get(0x6071)) == (0x07, 5)  # the long one, from its first bytes
     bench.send(rpdo1, struct.pack("<Hh", 0x0F, 6))
     bench.kernel.run_for(0.002)
-    assert emcys(bench) == [(0x8210, 0x11), (0x0000, 0), (0x8220, 0x11), (0x0000, 0)]
-    assert bench.app.device.rejected_frames == 2
+    bench.send(rpdo1, b"\x0f")  # short twice: one EMCY, two refusals
+    bench.kernel.run_for(0.002)
+    bench.send(rpdo1, b"\x0f")
+    bench.kernel.run_for(0.002)
+    assert emcys(bench) == [
+        (0x8210, 0x11),
+        (0x0000, 0),
+        (0x8220, 0x11),
+        (0x0000, 0),
+        (0x8210, 0x11),
+    ]
+    assert bench.app.device.rejected_frames == 4
 
 
 def remote(bench: Bench, arbitration_id: int = TPDO1) -> list[can.Message]:

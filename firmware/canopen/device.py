@@ -38,7 +38,7 @@ from canbench.firmware.canopen.emcy import EmcyProducer
 from canbench.firmware.canopen.heartbeat import HeartbeatConsumer, HeartbeatProducer
 from canbench.firmware.canopen.nmt_slave import NmtSlave, NmtState
 from canbench.firmware.canopen.object_dictionary import ObjectDictionary
-from canbench.firmware.canopen.pdo import COB_ID_MASK_11BIT, Rpdo, Tpdo, build_pdos
+from canbench.firmware.canopen.pdo import COB_ID_MASK_11BIT, RTR_SYNC, Rpdo, Tpdo, build_pdos
 from canbench.firmware.canopen.sdo_abort import CANNOT_TRANSFER_DEVICE_STATE, SdoAbort
 from canbench.firmware.canopen.sdo_server import SDO_SERVER_TIMEOUT_S, SdoServer
 from canbench.firmware.canopen.sync_monitor import SyncMonitor
@@ -238,7 +238,7 @@ class CanopenDevice:
         if tpdo is None or self.nmt.state is not NmtState.OPERATIONAL:
             self.rejected_frames += 1
             return
-        if tpdo.trans_type != 252 and self._on_publish is not None:
+        if tpdo.trans_type != RTR_SYNC and self._on_publish is not None:
             self._on_publish()
         payload = tpdo.on_remote()
         if payload is not None:
@@ -286,13 +286,15 @@ class CanopenDevice:
             return
         rpdo = self._rpdo_by_cob[msg.arbitration_id]
         error = rpdo.on_frame(bytes(msg.data))
+        if error:
+            self.rejected_frames += 1  # (a long one is still used from its first bytes)
         if error != rpdo.length_error:
             self._length_error_changed(rpdo, error)
 
     def _length_error_changed(self, rpdo: Rpdo, error: int) -> None:
+        """EMCY for a new length error; the error reset once no RPDO has the old one."""
         previous, rpdo.length_error = rpdo.length_error, error
         if error:
-            self.rejected_frames += 1
             self.emcy.signal(error, EMCY_REGISTER_COMMUNICATION, source=rpdo.number)
         if previous and not any(p.length_error == previous for p in self.rpdos):
             self.emcy.clear(previous)
