@@ -223,7 +223,11 @@ class Tpdo(_Pdo):
         self.triggered = True
 
     def sample(self) -> bytes:
+        """The mapped values packed now, counted as sent."""
         self.sent += 1
+        return self._pack()
+
+    def _pack(self) -> bytes:
         return self.codec.pack(*[entry.value for entry in self.entries])
 
     def on_sync(self) -> bytes | None:
@@ -235,7 +239,7 @@ class Tpdo(_Pdo):
             self.triggered = False
             return self.sample()
         if trans_type == RTR_SYNC:
-            self._sampled = self.codec.pack(*[entry.value for entry in self.entries])
+            self._sampled = self._pack()
             return None
         if trans_type > SYNC_TYPE_MAX:
             return None
