@@ -283,9 +283,9 @@ def node_messages(roles: Roles, n: int) -> list[Message]:
             f"CiA 301 EMCY, 0x080 + node id, of {who}: ErrorCode (0x0000 = error reset), "
             "ErrorRegister 0x1001, five manufacturer bytes. A drive: FaultSource id "
             "(firmware/drive/safety.py), Detail (unit per source), TimeMs since boot (wraps). "
-            "A CKBot module puts its detail bytes from byte 3 on: 0x7300 pot fault (FaultSource "
-            "1 open, 2 noisy; the module went slack), 0x8210 command length and 0x6320 command "
-            "value (the refused bytes from FaultSource on).",
+            "A CKBot module (the same stack): 0x7300 pot fault (FaultSource 1 open, 2 noisy; "
+            "the module went slack), 0x8210 / 0x8220 command too short / too long (FaultSource "
+            "the RPDO number), 0x6320 wheel speed out of range (Detail the value).",
         ),
         Message(
             cob_id.HEARTBEAT_BASE + n,
@@ -343,9 +343,10 @@ def node_messages(roles: Roles, n: int) -> list[Message]:
             ("CKBOT_HOST", "EDGE_CONTROLLER") if n == EDGE_ARM_NODE else ("CKBOT_HOST",),
             ("CKBOT_MODULE",),
             (Signal("Command", 0, 16, signed=True, minimum=-9000, maximum=9001),),
-            "CKBot command, 0x100 + node id. Servo: position in centidegrees, clamped to the "
-            "module's limits within +-9000, 9001 = go slack. Wheel (motor mode): speed RPM x 45 "
-            "within +-9000. Not 2 bytes: EMCY 0x8210; outside the range: EMCY 0x6320."
+            "CKBot command (the module's RPDO1), 0x100 + node id. Servo: position in "
+            "centidegrees, clamped to +-9000 and to the module's limits, 9001 = go slack. Wheel "
+            "(motor mode): speed RPM x 45 within +-9000, else EMCY 0x6320. Shorter than 2 bytes: "
+            "EMCY 0x8210, longer: 0x8220 (its first 2 bytes used)."
             + (EDGE_ARM_NOTE if n == EDGE_ARM_NODE else ""),
         ),
         Message(
