@@ -206,9 +206,8 @@ RULES = [
 KNOWN = {
     "dataclasses_built_per_event": {
         "firmware/canopen/heartbeat.py: _Watch in configure",
-        "firmware/canopen/object_dictionary.py: Entry in _entry_of",
+        "firmware/canopen/object_dictionary.py: Entry in _entry",
         "firmware/ckbot/control.py: DriveDemand in control",
-        "firmware/ckbot/module_app.py: OdEntry in _build_dictionary",
         "firmware/drive/node.py: Hal in build_drive",
         "firmware/runtime/mcu.py: ResetRecord in brown_out",
         "firmware/runtime/mcu.py: ResetRecord in hold_in_reset",
@@ -254,7 +253,6 @@ KNOWN = {
     "round_calls": {
         "firmware/ckbot/edge_steering.py: round in mocap_payload",
         "firmware/ckbot/edge_steering.py: round in step",
-        "firmware/ckbot/module_app.py: round in _build_dictionary",
         "firmware/ckbot/module_app.py: round in _clamp_i16",
         "firmware/ckbot/module_app.py: round in _torque_limit_mnm",
         "firmware/drive/app.py: round in _setup_dictionary",

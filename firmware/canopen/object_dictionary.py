@@ -46,11 +46,11 @@ NUMERIC_TYPES: Final[dict[int, tuple[str, int, float, float]]] = {
     dt.REAL32: ("f", 4, float("-inf"), float("inf")),
 }
 #: the byte-string types: a value of these is `bytes`, of any length up to its buffer
-BYTE_TYPES = frozenset({dt.VISIBLE_STRING, dt.OCTET_STRING, dt.DOMAIN})
+BYTE_TYPES: Final = frozenset({dt.VISIBLE_STRING, dt.OCTET_STRING, dt.DOMAIN})
 DOMAIN_MAX_BYTES: Final = 256  # assumed: RAM a node sets aside for one string or domain object
-NO_CODEC = struct.Struct("<0s")
-READABLE = frozenset({"ro", "rw", "rwr", "rww", "const"})
-WRITABLE = frozenset({"rw", "wo", "rwr", "rww"})
+NO_CODEC: Final = struct.Struct("<0s")
+READABLE: Final = frozenset({"ro", "rw", "rwr", "rww", "const"})
+WRITABLE: Final = frozenset({"rw", "wo", "rwr", "rww"})
 
 Value = int | float | bytes
 WriteHook = Callable[[int | float], None]  # a number's write hook

@@ -51,9 +51,11 @@ SYNC_TYPE_MAX: Final = 240
 ACYCLIC_SYNC: Final = 0
 RTR_SYNC: Final = 252
 RTR_ONLY: Final = 253
-ASYNC_TYPES = (254, 255)
-TPDO_TYPES = frozenset({*range(ACYCLIC_SYNC, SYNC_TYPE_MAX + 1), RTR_SYNC, RTR_ONLY, *ASYNC_TYPES})
-RPDO_TYPES = frozenset({*range(ACYCLIC_SYNC, SYNC_TYPE_MAX + 1), *ASYNC_TYPES})
+ASYNC_TYPES: Final = (254, 255)
+TPDO_TYPES: Final = frozenset(
+    {*range(ACYCLIC_SYNC, SYNC_TYPE_MAX + 1), RTR_SYNC, RTR_ONLY, *ASYNC_TYPES}
+)
+RPDO_TYPES: Final = frozenset({*range(ACYCLIC_SYNC, SYNC_TYPE_MAX + 1), *ASYNC_TYPES})
 EMCY_PDO_TOO_SHORT: Final = 0x8210  # PDO not processed due to length error
 EMCY_PDO_TOO_LONG: Final = 0x8220  # PDO length exceeded
 INHIBIT_UNIT_S: Final = 100e-6

@@ -33,7 +33,7 @@ CANNOT_TRANSFER: Final = 0x08000020
 CANNOT_TRANSFER_DEVICE_STATE: Final = 0x08000022
 NO_DATA_AVAILABLE: Final = 0x08000024
 
-ABORT_NAMES: dict[int, str] = {
+ABORT_NAMES: Final[dict[int, str]] = {
     TOGGLE_BIT_NOT_ALTERNATED: "toggle bit not alternated",
     SDO_PROTOCOL_TIMED_OUT: "SDO protocol timed out",
     COMMAND_SPECIFIER_NOT_VALID: "client/server command specifier not valid or unknown",

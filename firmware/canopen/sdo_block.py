@@ -18,6 +18,7 @@ Abort codes: 0x05040002 block size outside 1..127, 0x05040003 sequence number 0 
 block, 0x05040004 CRC mismatch, 0x05040001 a request of another kind mid-transfer. Segments
 after a lost one are ignored until the block's end, as CiA 301 has it.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 
@@ -48,10 +49,10 @@ SCS_BLOCK_UPLOAD: Final = 0xC0  # scs 6
 CCS_BLOCK_DOWNLOAD: Final = 6
 CS_SHIFT: Final = 5
 
-_INITIATE = struct.Struct("<BHBI")
-_BLOCK_SIZE = struct.Struct("<BHBB3x")
-_ACK = struct.Struct("<BBB5x")
-_END = struct.Struct("<BH5x")
+_INITIATE: Final = struct.Struct("<BHBI")
+_BLOCK_SIZE: Final = struct.Struct("<BHBB3x")
+_ACK: Final = struct.Struct("<BBB5x")
+_END: Final = struct.Struct("<BH5x")
 
 
 def _check_block_size(blksize: int) -> int:

@@ -1,5 +1,6 @@
 """The CRC of an SDO block transfer (CiA 301 section 7.2.4.3.16): CRC-16-CCITT, polynomial
 x^16 + x^12 + x^5 + 1 (0x1021), initial value 0, no reflection, no final XOR ("XMODEM")."""
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

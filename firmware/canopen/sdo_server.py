@@ -68,9 +68,9 @@ DOWNLOADING: Final = 2
 BLOCK_UPLOADING: Final = 3
 BLOCK_DOWNLOADING: Final = 4
 
-_HEADER = struct.Struct("<BHB")
-_SIZE = struct.Struct("<BHBI")
-_ABORT = struct.Struct("<BHBI")
+_HEADER: Final = struct.Struct("<BHB")
+_SIZE: Final = struct.Struct("<BHBI")
+_ABORT: Final = struct.Struct("<BHBI")
 
 
 class SdoServer:

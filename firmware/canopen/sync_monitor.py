@@ -7,6 +7,7 @@
   EMCY 0x8100 (communication, generic; the reading CANopenNode takes of the period), reset by
   the next SYNC.
 """
+# canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
 from __future__ import annotations
 

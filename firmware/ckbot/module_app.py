@@ -55,6 +55,7 @@ from canbench.firmware.ckbot.protocol import (
     check_node_id,
 )
 from canbench.firmware.runtime.mcu import Mcu
+from canbench.firmware.runtime.rounding import round_half_even
 
 RAD_S_PER_SPEED_UNIT: Final = 2.0 * math.pi / 60.0 / SPEED_UNITS_PER_RPM
 INT16_MAX: Final = 0x7FFF
@@ -389,7 +390,7 @@ class CkbotModuleApp:
         return round(self._loop().torque_limit_nm * 1000.0)
 
     def _set_torque_limit(self, value: int | float) -> None:
-        if int(value) > round(self.torque_limit_max_nm * 1000.0):
+        if int(value) > round_half_even(self.torque_limit_max_nm * 1000.0):
             raise SdoAbort(sdo_abort.VALUE_TOO_HIGH, "beyond the electronics' current limit")
         self._loop().torque_limit_nm = int(value) / 1000.0
 
@@ -410,10 +411,10 @@ class CkbotModuleApp:
         self.target_cdeg = min(int(value), self.target_cdeg)
 
     def _kp(self) -> int:
-        return round(self.position.kp_nm_per_rad * 1e3)
+        return round_half_even(self.position.kp_nm_per_rad * 1e3)
 
     def _kd(self) -> int:
-        return round(self.position.kd_nm_s_per_rad * 1e3)
+        return round_half_even(self.position.kd_nm_s_per_rad * 1e3)
 
     def _set_kp(self, value: int | float) -> None:
         if self.kind is not ModuleType.SERVO:
