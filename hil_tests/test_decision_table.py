@@ -23,6 +23,7 @@ from canbench.firmware.supervisor.decision_table import (
 )
 from canbench.firmware.supervisor.grasp import GraspAlgorithm, Phase, Reason
 from canbench.firmware.supervisor.motion import DirectionDetector, GripperMotion, RollerMotion
+from canbench.firmware.supervisor.touch import GraspClass
 
 #: mid-range torques, so that no limit hides a cell's change in the few decisions a test makes
 CONFIG = load_supervisor_config().with_changes(
@@ -41,6 +42,12 @@ SQUEEZE_RATE_RAD_S = {GripperMotion.CLOSES: 3.0, GripperMotion.OPENS: -3.0, Grip
 ROLLER_RATE_COUNTS_S = {RollerMotion.INWARD: 200.0, RollerMotion.OUTWARD: -200.0}
 ROLLER_RATE_COUNTS_S[RollerMotion.STILL] = 0.0
 SETTLE_S = 0.15  # longer than the motion window: the detectors see only the new pattern
+#: the firm cell's confirmations, then the proof under the support torques
+FIRM_S = (
+    CONFIG.grasp.decision_period_s * (CONFIG.grasp.firm_confirm_steps + 1)
+    + CONFIG.grasp.prove_s
+    + 2 * PERIOD_S
+)
 
 
 class Joints:
@@ -92,7 +99,7 @@ def classified(grasp: GraspType) -> tuple[GraspAlgorithm, Joints]:
     # squeezing: both sides touch and the gripper halts short; acquisitive: already classified
     joints.run_until(lambda: alg.phase is not Phase.APPROACH, 0.5, 0.0, 0.0, 0.0)
     assert alg.phase is Phase[grasp.name], alg.phase
-    assert alg.classified_as is grasp
+    assert alg.classified_as is GraspClass[grasp.name]
     return alg, joints
 
 
@@ -123,6 +130,17 @@ def test_the_cells_the_paper_names():
     assert (cell.action, cell.change, cell.source) == (Action.CHANGE, (-1, -1, -1), "paper")
     # squeezing, halts, no rotation: the firm grasp
     assert CELLS_BY_NAME["S3-d"].action is Action.SUPPORT_AND_STOP
+
+
+def test_cells_whose_torque_the_text_lost_are_marked_as_a_reading():
+    # the acquisitive opening row names its torques by rotation sense with symbols the text
+    # lost: one reading (clockwise raises tau_r) for all of them, each marked as a reading
+    read = {n for n, c in CELLS_BY_NAME.items() if c.source == "paper (reading)"}
+    assert {"A2-b", "A2-c", "A2-f", "A2-g", "A2-h", "A2-i"} <= read
+    clockwise = ("A2-b", "A2-f", "A2-i")  # left inward or right outward, the other still/same
+    assert all(CELLS_BY_NAME[n].change == (0, 0, 1) for n in clockwise)
+    assert all(CELLS_BY_NAME[n].change == (0, 1, 0) for n in ("A2-c", "A2-g", "A2-h"))
+    assert {c.source for c in CELLS_BY_NAME.values()} == {"paper", "paper (reading)", "assumed"}
 
 
 def test_the_papers_impossible_states():
@@ -179,7 +197,7 @@ def test_each_cell_is_reached_and_does_what_it_says(name):
     rates = (SQUEEZE_RATE_RAD_S[gripper], ROLLER_RATE_COUNTS_S[left], ROLLER_RATE_COUNTS_S[right])
     joints.run(SETTLE_S, *rates)
     if cell.action is Action.SUPPORT_AND_STOP:
-        joints.run(CONFIG.grasp.decision_period_s * (CONFIG.grasp.firm_confirm_steps + 1), *rates)
+        joints.run(FIRM_S, *rates)
         assert alg.phase is Phase.FIRM
         g = CONFIG.grasp
         assert alg.torques.squeeze_nm == pytest.approx(g.support_squeeze_nm)
@@ -221,7 +239,7 @@ def test_acquisitive_no_rotation_raises_rollers_to_their_limit_then_holds_firm()
     assert alg.cell_counts["A3-d"] > g.held_confirm_steps
     assert alg.grasp_type is GraspType.SQUEEZING
     assert alg.torques.left_nm == alg.torques.right_nm == pytest.approx(g.max_roller_nm)
-    joints.run(g.decision_period_s * (g.firm_confirm_steps + 1), 0.0, 0.0, 0.0)
+    joints.run(FIRM_S, 0.0, 0.0, 0.0)
     assert alg.phase is Phase.FIRM
 
 
@@ -237,6 +255,93 @@ def test_outward_first_touch_means_acquisitive_grasp():
     alg, _ = classified(GraspType.ACQUISITIVE)
     assert alg.first_touch[1] is RollerMotion.OUTWARD
     assert alg.torques.left_nm == CONFIG.grasp.tau_l0_nm
+
+
+def firm() -> tuple[GraspAlgorithm, Joints]:
+    """An algorithm that has just declared a squeezing grasp firm."""
+    alg, joints = classified(GraspType.SQUEEZING)
+    joints.run_until(lambda: alg.phase is Phase.FIRM, 1.0, 0.0, 0.0, 0.0)
+    assert alg.phase is Phase.FIRM
+    return alg, joints
+
+
+def test_firm_only_after_the_support_torques_held_for_the_proof():
+    alg, joints = classified(GraspType.SQUEEZING)
+    g = CONFIG.grasp
+    # the firm cell, then the support torques go on: not FIRM yet, the proof runs
+    joints.run_until(lambda: alg.torques.squeeze_nm == g.support_squeeze_nm, 1.0, 0.0, 0.0, 0.0)
+    assert alg.phase is Phase.SQUEEZING
+    # under them the fingers close on: no FIRM
+    joints.run_until(lambda: alg.proofs_failed, 0.9 * g.prove_s, 6.0, 0.0, 0.0)
+    assert alg.phase is Phase.SQUEEZING and alg.proofs_failed == 1
+    # the fingers go on closing to the stop: squeezed out, never FIRM
+    joints.run_until(lambda: alg.phase is not Phase.SQUEEZING, 4.0, 6.0, 0.0, 0.0)
+    assert alg.phase is Phase.FAILED and alg.reason is Reason.PUSHED_OUT
+    assert alg.firm_at_s is None
+
+
+@pytest.mark.parametrize(
+    ("rates", "reason"),
+    [
+        ((2.0, 0.0, 0.0), Reason.DROPPED),  # the fingers close: nothing holds them apart
+        ((-2.0, 0.0, 0.0), Reason.SLIPPED),  # pushed open: the object moves
+        ((0.0, 0.0, -600.0), Reason.SLIPPED),  # a roller turns: the object slides through
+    ],
+)
+def test_a_firm_grasp_is_watched_and_lost_with_its_reason(rates, reason):
+    alg, joints = firm()
+    joints.run_until(lambda: alg.phase is not Phase.FIRM, 0.5, *rates)
+    assert alg.phase is Phase.LOST and alg.reason is reason
+    assert alg.torques.squeeze_nm < 0  # releases: the hand opens
+    assert alg.start_grasp(joints.t_s)  # and may grasp again when told
+
+
+def test_a_firm_grasp_at_rest_stays_firm():
+    alg, joints = firm()
+    joints.run(1.0, 0.0, 0.0, 0.0)
+    assert alg.phase is Phase.FIRM and alg.reason is Reason.NONE
+
+
+@pytest.mark.parametrize(
+    ("left", "right", "expected"),
+    [
+        (200.0, 0.0, GraspClass.SQUEEZING),
+        (0.0, -200.0, GraspClass.ACQUISITIVE),
+        # both turn in the same SYNC sample: the larger travel decides, not the side looked at
+        # first
+        (-150.0, 300.0, GraspClass.SQUEEZING),
+        (150.0, -300.0, GraspClass.ACQUISITIVE),
+    ],
+)
+def test_the_first_roller_over_the_threshold_classifies_by_magnitude(left, right, expected):
+    alg = algorithm()
+    joints = Joints(alg)
+    alg.start_grasp(joints.t_s)
+    joints.run(0.3, 3.0, 0.0, 0.0)
+    joints.run_until(lambda: alg.touch.decided, 0.2, 0.5, left, right)
+    joints.run_until(lambda: alg.phase is not Phase.APPROACH, 0.5, 0.0, 0.0, 0.0)
+    assert alg.classified_as is expected
+
+
+def test_no_roller_turning_before_the_halt_is_undetermined_and_squeezed():
+    alg = algorithm()
+    joints = Joints(alg)
+    alg.start_grasp(joints.t_s)
+    joints.run(0.3, 3.0, 0.0, 0.0)
+    joints.run_until(lambda: alg.phase is not Phase.APPROACH, 0.5, 0.0, 0.0, 0.0)
+    assert alg.phase is Phase.SQUEEZING
+    assert alg.classified_as is GraspClass.UNDETERMINED
+    assert alg.grasp_type is GraspType.SQUEEZING
+
+
+def test_touched_then_closed_to_the_stop_is_pushed_out_not_no_object():
+    alg = algorithm()
+    joints = Joints(alg)
+    alg.start_grasp(0.0)
+    joints.run(0.3, 5.0, 0.0, 0.0)
+    joints.run_until(lambda: alg.touch.decided, 0.2, 5.0, 200.0, 0.0)  # a roller turned
+    joints.run_until(lambda: alg.phase is not Phase.APPROACH, 4.0, 5.0, 0.0, 0.0)
+    assert alg.phase is Phase.FAILED and alg.reason is Reason.PUSHED_OUT
 
 
 def test_closing_the_whole_stroke_means_no_object():
@@ -255,6 +360,7 @@ def test_acquisitive_grasp_becomes_squeezing_once_drawn_in_and_held():
     alg, joints = classified(GraspType.ACQUISITIVE)
     g = CONFIG.grasp
     need_s = g.drawn_in_counts / 400.0
+    joints.run(1.0, 3.0, 400.0, 400.0)  # closing on: room to open again, short of full width
     joints.run(need_s + 0.2, -3.0, 400.0, 400.0)  # opening while both rollers draw it in
     joints.run(0.3, 0.0, 400.0, 400.0)  # halted, both still turning inward (cell A3-a)
     # past drawn_in_counts, but turning rollers are no sign of a held object: they count
@@ -264,10 +370,10 @@ def test_acquisitive_grasp_becomes_squeezing_once_drawn_in_and_held():
     # pinned between both roller pairs: the gripper halted, neither roller can turn
     joints.run_until(lambda: alg.phase is not Phase.ACQUISITIVE, 0.5, 0.0, 0.0, 0.0)
     assert alg.phase is Phase.SQUEEZING and alg.grasp_type is GraspType.SQUEEZING
-    assert alg.classified_as is GraspType.ACQUISITIVE
+    assert alg.classified_as is GraspClass.ACQUISITIVE
     # judged on the held_confirm_steps-th still decision: the ones before were A3-d
     assert alg.cell_counts.get("A3-d", 0) == g.held_confirm_steps - 1
-    joints.run(g.decision_period_s * (g.firm_confirm_steps + 1), 0.0, 0.0, 0.0)
+    joints.run(FIRM_S, 0.0, 0.0, 0.0)
     assert alg.phase is Phase.FIRM  # the squeezing table's S3-d: support torques, stop
 
 

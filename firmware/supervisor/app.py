@@ -27,7 +27,6 @@ from canbench.firmware.runtime.hal.can import data_frame
 from canbench.firmware.runtime.mcu import Mcu
 from canbench.firmware.supervisor.canopen_master import CanopenMaster, MasterEvent
 from canbench.firmware.supervisor.config import SupervisorConfig, load_supervisor_config
-from canbench.firmware.supervisor.decision_table import GraspType
 from canbench.firmware.supervisor.grasp import GraspAlgorithm, Phase, Reason, Torques
 from canbench.firmware.supervisor.host_interface import (
     GRIPPER_COMMAND_ID,
@@ -39,7 +38,6 @@ from canbench.firmware.supervisor.host_interface import (
 )
 
 EMCY_NO_ERROR: Final = 0x0000
-GRASP_TYPE_CODES: Final = {None: 0, GraspType.SQUEEZING: 1, GraspType.ACQUISITIVE: 2}
 _FAULT_REASONS: Final = {"lost": Reason.HEARTBEAT_LOST, "reset": Reason.HEARTBEAT_LOST}
 
 
@@ -197,7 +195,7 @@ class SupervisorApp:
         self._send(
             self.host.encode_status(
                 phase=int(g.phase),
-                grasp_type=GRASP_TYPE_CODES[g.classified_as],
+                grasp_type=int(g.classified_as),
                 reason=int(g.reason),
                 fault_node=self.fault_node,
                 sequence=self.command_sequence,

@@ -89,6 +89,13 @@ class GraspParams:
     firm_confirm_steps: int
     drawn_in_counts: int
     held_confirm_steps: int
+    touch_counts: int
+    touch_slowdown_fraction: float
+    closing_mean_weight: float
+    closing_settle_s: float
+    prove_s: float
+    hold_width_tolerance_m: float
+    slip_counts: int
     roller_speed_limit_counts_s: float
     roller_speed_gain_nm_s_count: float
     approach_timeout_s: float
@@ -129,6 +136,10 @@ class SupervisorConfig:
             raise SupervisorConfigError("grasp: d_tau must be > 0 and open_squeeze < 0")
         if g.held_confirm_steps < 1:
             raise SupervisorConfigError("grasp: held_confirm_steps must be >= 1")
+        if g.touch_counts < 0 or g.slip_counts < 0 or g.prove_s < 0:
+            raise SupervisorConfigError("grasp: touch_counts, slip_counts, prove_s must be >= 0")
+        if g.hold_width_tolerance_m <= 0:
+            raise SupervisorConfigError("grasp: hold_width_tolerance_m must be > 0")
         if g.roller_speed_limit_counts_s <= 0 or g.roller_speed_gain_nm_s_count < 0:
             raise SupervisorConfigError("grasp: need roller speed limit > 0 and its gain >= 0")
 

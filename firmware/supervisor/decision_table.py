@@ -16,9 +16,21 @@ Cell names follow the paper's own "2-a" / "3-a": the row is the gripper motion (
 
 Rotation sense: seen with +x right and +y up, the left upper roller turns clockwise when it
 turns inward, the right one counter-clockwise (plant/gripper/mechanics.py). So "clockwise" is
-left inward or right outward, and the paper's acquisitive rule "clockwise -> raise one side,
-counter-clockwise -> raise the other" is read as: clockwise -> raise tau_r (the right roller is
-the one being forced outward, or the one lagging), counter-clockwise -> raise tau_l.
+left inward or right outward.
+
+The reading (section 2.4 of the seed text, /work/shared/seeds/002_2185ea4c90c42096.txt). The
+acquisitive rules for a gripper that opens name the torque to raise by a symbol the text lost:
+"When both rollers have the same rotation, [tau] must increase if the rotation is clockwise,
+and [tau] must increase if the rotation is counterclockwise. When one of the rollers have a
+clockwise motion while the other remains without rotation, [tau] might increase. Similarly,
+when one of the rollers have a counterclockwise motion while the other remains without
+rotation, [tau] must increase." The rule is keyed by the rotation sense, not by which side is
+still (a "raise the still side" reading is not in the text: for h and i it would raise the
+other torque than the sense does). The seed cannot settle which symbol stood where; this table
+keeps one reading for all of them: clockwise -> raise tau_r, counter-clockwise -> raise tau_l
+(the right roller is the one forced outward or lagging when the pair turns clockwise). Every
+cell that depends on it (A2-b, c, f, g, h, i) is marked "paper (reading)", and the acquisitive
+closing cells, on which the paper is silent ("assumed"), follow the same reading.
 
 Where the paper's text is silent (acquisitive grasp while the gripper closes) the cells are
 marked "assumed" and follow the paper's other acquisitive rules; `SOURCE` says which is which.
@@ -132,8 +144,8 @@ _ROWS: Final[tuple[tuple, ...]] = (
     (A, OPENS, STILL, IN,        CHG,  0, +1,  0, R),  # counter-clockwise: raise tau_l
     (A, OPENS, STILL, STILL,     NO,   0,  0,  0, P),  # opening without rotation
     (A, OPENS, OUT, OUT,         CHG, +1, +1, +1, P),  # outward: raise all torques
-    (A, OPENS, IN, OUT,          CHG,  0,  0, +1, P),  # both clockwise: raise tau_r
-    (A, OPENS, OUT, IN,          CHG,  0, +1,  0, P),  # both counter-clockwise: raise tau_l
+    (A, OPENS, IN, OUT,          CHG,  0,  0, +1, R),  # both clockwise: raise tau_r
+    (A, OPENS, OUT, IN,          CHG,  0, +1,  0, R),  # both counter-clockwise: raise tau_l
     (A, OPENS, OUT, STILL,       CHG,  0, +1,  0, R),  # counter-clockwise, other still
     (A, OPENS, STILL, OUT,       CHG,  0,  0, +1, R),  # clockwise, other still
     # -- acquisitive grasp, gripper halts

@@ -7,22 +7,32 @@ torques to command. Nothing else: no object pose, no contact sensing.
 Phases:
 - IDLE: no torque.
 - APPROACH: the hand starts wide open; tau_s0 closes it slowly, rollers unpowered. The first
-  roller that turns tells where the object is: inward -> inside (squeezing grasp), outward ->
-  outside (acquisitive grasp). A grasp exists when the gripper has halted (for halt_confirm_s)
-  before travelling its whole stroke; closing to the stop means there was no object.
+  roller that turns tells where the object is (`touch.FirstTouch`, the paper's rule on the
+  SYNC samples): inward -> inside (squeezing grasp), outward -> outside (acquisitive grasp, at
+  once). A grasp exists when the gripper has halted (for halt_confirm_s) before travelling its
+  whole stroke; no roller turned by then: UNDETERMINED, reported, and judged by the squeezing
+  table. Closing to the stop: NO_OBJECT if no roller ever turned, else PUSHED_OUT.
 - SQUEEZING / ACQUISITIVE: apply the initial inward roller torques (squeezing also raises tau_s
   by d_tau), then every decision period look up figure 3 (`decision_table`) with the three
   directions and apply its torque change. An acquisitive grasp becomes a squeezing one once the
   object is held (`_held`): after both rollers travelled `drawn_in_counts` inward, the gripper
   halted with both rollers still for `held_confirm_steps` decisions in a row; or once both
   rollers stall at their torque limit.
-- FIRM: the table said "support and stop" for `firm_confirm_steps` decisions in a row: support
-  torques, the algorithm stops.
-- In every phase the roller torques the drives get are the table's, trimmed when a roller runs
-  inward faster than `roller_speed_limit_counts_s` (`RollerSpeedLimit`): an unloaded roller
-  turns slowly, as the paper asks of its initial torques, instead of racing.
+- FIRM: the table said "support and stop" for `firm_confirm_steps` decisions in a row; the
+  support torques go on (the paper's "support and stop") and the grasp must then stay firm
+  for `prove_s` (`FirmWatch`: width plausible and steady, rollers still) before FIRM is
+  declared; a grasp that moves under them is proven again from where it settled. In FIRM
+  the same watch runs at every SYNC: a lapse is phase LOST with its reason (DROPPED,
+  SLIPPED, WIDTH_IMPLAUSIBLE), and the hand opens.
+- Logic outside figure 3, each with its reason (also listed in the bench summary,
+  `OUTSIDE_THE_TABLE`): the approach speed loop and the roller speed limit make the paper's
+  "small and constant velocity" of tau_s0 and of the initial roller torques hold on
+  current-mode drives, which hold a torque, not a speed (an unloaded roller at tau_r0 races to
+  ~60 000 counts/s); the acquisitive-to-squeezing switch applies the paper's own definition
+  (an object mostly inside the workspace is a squeezing grasp) once the object is drawn in.
 - RELEASING: rollers off, the squeeze opens the hand to full width, then IDLE.
-- FAILED / FAULT: torques zero with a reason (no object, timeout, a drive lost...).
+- FAILED / LOST / FAULT: the hand opens, then torques zero, with a reason (no object, pushed
+  out, timeout, dropped, a drive lost...). LOST and FAILED accept a new GRASP.
 """
 # canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
@@ -34,8 +44,10 @@ from typing import Final
 
 from canbench.firmware.supervisor.config import GraspParams, MechanicsParams, MotionParams
 from canbench.firmware.supervisor.decision_table import Action, Cell, GraspType, decide
+from canbench.firmware.supervisor.firm_watch import FirmWatch, Lapse
 from canbench.firmware.supervisor.motion import GripperMotion, MotionObserver, RollerMotion
 from canbench.firmware.supervisor.roller_speed import RollerSpeedLimit
+from canbench.firmware.supervisor.touch import FirstTouch, GraspClass
 
 
 class Phase(IntEnum):
@@ -50,6 +62,7 @@ class Phase(IntEnum):
     RELEASING = 6
     FAILED = 7
     FAULT = 8
+    LOST = 9  # was firm, is not any more (reason says how); the hand opens
 
 
 class Reason(IntEnum):
@@ -66,6 +79,10 @@ class Reason(IntEnum):
     DRIVE_NOT_ENABLED = 8
     SENSOR_STALE = 9
     RELEASED = 10
+    PUSHED_OUT = 11  # touched, then the fingers closed to the stop: the object went out
+    SLIPPED = 12  # firm, then a roller turned or the width grew: the object moves
+    DROPPED = 13  # firm, then the width shrank: nothing holds the fingers apart
+    WIDTH_IMPLAUSIBLE = 14  # firm at a width no object can give (closed stop, full opening)
 
 
 class Side(Enum):
@@ -81,6 +98,22 @@ class Torques:
 
 
 ZERO: Final = Torques()
+_LAPSE_REASONS: Final = {
+    Lapse.WIDTH_IMPLAUSIBLE: Reason.WIDTH_IMPLAUSIBLE,
+    Lapse.DROPPED: Reason.DROPPED,
+    Lapse.SLIPPED: Reason.SLIPPED,
+}
+#: logic outside figure 3 and why it is there (the bench puts this in its summary)
+OUTSIDE_THE_TABLE: Final = {
+    "approach speed loop": "tau_s = tau_s0 + k (v_approach - v): a current-mode drive holds a "
+    "torque, not the paper's small constant closing velocity of tau_s0",
+    "roller speed limit": "inward roller torque trimmed above a speed: the paper's initial "
+    "roller torques turn an unloaded roller slowly, a current-mode drive would race it",
+    "acquisitive to squeezing": "once drawn in and held (or stalled at the torque limit) the "
+    "object is mostly inside the workspace, the paper's squeezing grasp",
+    "firm proof and watch": "support torques held prove_s before FIRM, then width and rollers "
+    "watched at every SYNC: FIRM must mean an object is held",
+}
 
 
 class GraspAlgorithm:
@@ -101,15 +134,23 @@ class GraspAlgorithm:
         self.p = grasp
         self.mechanics = mechanics
         self.decision_every = decision_every
+        self.sample_period_s = sample_period_s
         self.motion = MotionObserver(motion, sample_period_s)
         limit, gain = grasp.roller_speed_limit_counts_s, grasp.roller_speed_gain_nm_s_count
         self.left_speed = RollerSpeedLimit(limit, gain)
         self.right_speed = RollerSpeedLimit(limit, gain)
         self.phase = Phase.BOOT
         self.reason = Reason.NONE
-        self.grasp_type: GraspType | None = None
-        self.classified_as: GraspType | None = None  # the first classification of this grasp
-        self.first_touch: tuple[Side, RollerMotion] | None = None
+        self.grasp_type: GraspType | None = None  # the table the algorithm iterates
+        self.classified_as = GraspClass.NONE  # the first classification of this grasp
+        self.touch = FirstTouch(grasp.touch_counts)
+        self.watch = FirmWatch(
+            closed_limit_m=mechanics.closed_clearance_m + grasp.grasp_margin_m,
+            open_limit_m=mechanics.full_opening_m - grasp.grasp_margin_m,
+            width_tolerance_m=grasp.hold_width_tolerance_m,
+            slip_counts=grasp.slip_counts,
+        )
+        self.proofs_failed = 0
         self.torques = ZERO
         self.width_m: float | None = None
         self.iterations = 0
@@ -121,29 +162,39 @@ class GraspAlgorithm:
         self.firm_at_s: float | None = None
         self._cycle = 0
         self._seen_closing = False
+        self._closing_mean_rad_s = 0.0
+        self._closing_samples = 0
+        self.squeeze_touched = False  # the closing slowed down: the fingers met something
         self._halted_since_s: float | None = None
         self._firm_streak = 0
         self._held_streak = 0
         self._acquire_start: tuple[float, float] | None = None
+        self._proving_since_s: float | None = None
         self._now_s = 0.0
 
     # -- commands -----------------------------------------------------------------------------
     def start_grasp(self, now_s: float) -> bool:
         """Begin a grasp from IDLE (or after a failure); False if a grasp is under way."""
-        if self.phase not in (Phase.IDLE, Phase.FAILED, Phase.RELEASING):
+        if self.phase not in (Phase.IDLE, Phase.FAILED, Phase.LOST, Phase.RELEASING):
             return False
         self.motion.reset()
         self.left_speed.reset()
         self.right_speed.reset()
         self.grasp_type = None
-        self.classified_as = None
-        self.first_touch = None
+        self.classified_as = GraspClass.NONE
+        self.touch.reset()
+        self.watch.stop()
+        self.proofs_failed = 0
+        self._proving_since_s = None
         self.iterations = 0
         self.cell_counts = {}
         self.last_cell = None
         self.firm_at_s = None
         self.grasp_started_s = now_s
         self._seen_closing = False
+        self._closing_mean_rad_s = 0.0
+        self._closing_samples = 0
+        self.squeeze_touched = False
         self._halted_since_s = None
         self._firm_streak = 0
         self._held_streak = 0
@@ -201,6 +252,8 @@ class GraspAlgorithm:
         if right_counts is not None:
             m.right.update(now_s, right_counts)
             self.right_speed.update(now_s, right_counts)
+        if self.phase is Phase.APPROACH:
+            self.touch.update(left_counts, right_counts)
         handler = _PHASE_STEPS.get(self.phase)
         if handler is not None:
             handler(self, now_s)
@@ -238,18 +291,15 @@ class GraspAlgorithm:
             p.approach_max_nm,
         )
         self.torques = Torques(tau_s, 0.0, 0.0)
-        if self.first_touch is None:
-            for side, word in ((Side.LEFT, left), (Side.RIGHT, right)):
-                if word is not RollerMotion.STILL:
-                    self.first_touch = (side, word)
-                    break
-            if self.first_touch is not None and self.first_touch[1] is RollerMotion.OUTWARD:
-                self._classify(now_s)  # outside: draw it in before it is squeezed out
-                return
+        if self.touch.direction < 0:
+            self._classify(now_s)  # outside: draw it in before it is squeezed out
+            return
         if gripper is GripperMotion.CLOSES:
             self._seen_closing = True
+            self._watch_closing(speed)
         if self.width_m <= self._closed_limit_m:
-            self._fail(now_s, Reason.NO_OBJECT)
+            touched = self.touch.decided or self.squeeze_touched
+            self._fail(now_s, Reason.PUSHED_OUT if touched else Reason.NO_OBJECT)
             return
         if gripper is GripperMotion.HALTS and self._seen_closing:
             if self._halted_since_s is None:
@@ -262,19 +312,47 @@ class GraspAlgorithm:
             return
         self._timeout(now_s, p.approach_timeout_s, Reason.APPROACH_TIMEOUT)
 
+    def _watch_closing(self, speed_rad_s: float) -> None:
+        """Touch evidence from the squeeze alone: the closing speed fell well below its own
+        running mean (an object pushed along the roller tips without turning them, at low
+        friction). Not a classification, only the difference between NO_OBJECT and PUSHED_OUT.
+
+            mean <- mean + (v - mean) * k,   touched when v < fraction * mean
+        """
+        p = self.p
+        mean = self._closing_mean_rad_s
+        self._closing_samples += 1
+        settled = self._closing_samples * self.sample_period_s >= p.closing_settle_s
+        if settled and speed_rad_s < p.touch_slowdown_fraction * mean:
+            self.squeeze_touched = True
+            return
+        self._closing_mean_rad_s = mean + (speed_rad_s - mean) * p.closing_mean_weight
+
+    @property
+    def first_touch(self) -> tuple[Side | None, RollerMotion] | None:
+        """The first roller that turned and which way (side None: both alike), if any."""
+        touch = self.touch
+        if not touch.direction:
+            return None
+        side = None if touch.side is None else Side(touch.side)
+        return side, RollerMotion.INWARD if touch.direction > 0 else RollerMotion.OUTWARD
+
     def _classify(self, now_s: float) -> None:
         """A roller turned outward, or both sides touch and the gripper stopped short."""
         p = self.p
-        touch = self.first_touch
-        if touch is None or touch[1] is RollerMotion.INWARD:
-            # inward first touch: inside. No roller turned at all: the object is held where
-            # the contact forces have no lever on the rollers; squeezing finds out (inward
-            # roller torques draw it in, or nothing turns and the grasp is already firm)
-            self.grasp_type = self.classified_as = GraspType.SQUEEZING
+        if self.touch.direction >= 0:
+            # inward first touch: inside. No roller turned at all (UNDETERMINED): the object
+            # is held where the contact forces have no lever on the rollers; the squeezing
+            # table finds out (inward roller torques draw it in, or nothing turns: firm)
+            self.grasp_type = GraspType.SQUEEZING
+            self.classified_as = (
+                GraspClass.SQUEEZING if self.touch.direction > 0 else GraspClass.UNDETERMINED
+            )
             self.torques = Torques(self.torques.squeeze_nm + p.d_tau_nm, p.tau_l0_nm, p.tau_r0_nm)
             self._enter(Phase.SQUEEZING, Reason.NONE, now_s)
         else:
-            self.grasp_type = self.classified_as = GraspType.ACQUISITIVE
+            self.grasp_type = GraspType.ACQUISITIVE
+            self.classified_as = GraspClass.ACQUISITIVE
             self.torques = Torques(self.torques.squeeze_nm, p.tau_l0_nm, p.tau_r0_nm)
             self._acquire_start = (self.motion.left.last_position, self.motion.right.last_position)
             self._enter(Phase.ACQUISITIVE, Reason.NONE, now_s)
@@ -284,7 +362,10 @@ class GraspAlgorithm:
         if self._timeout(now_s, self.p.grasp_timeout_s, Reason.GRASP_TIMEOUT, since_start=True):
             return
         if self.width_m is not None and self.width_m <= self._closed_limit_m:
-            self._fail(now_s, Reason.NO_OBJECT)  # closed on nothing: the object got away
+            self._fail(now_s, Reason.PUSHED_OUT)  # it was touched, now the hand closed on nothing
+            return
+        if self._proving_since_s is not None:
+            self._prove(now_s)
             return
         if self._cycle % self.decision_every:
             return
@@ -309,7 +390,7 @@ class GraspAlgorithm:
         if cell.action is Action.SUPPORT_AND_STOP:
             self._firm_streak += 1
             if self._firm_streak >= self.p.firm_confirm_steps:
-                self._firm(now_s)
+                self._start_proof(now_s)
             return
         self._firm_streak = 0
         self._apply(cell)
@@ -359,11 +440,53 @@ class GraspAlgorithm:
             _clamp(t.right_nm + cell.d_right * d, 0.0, p.max_roller_nm),
         )
 
-    def _firm(self, now_s: float) -> None:
+    def _positions(self) -> tuple[float, int, int] | None:
+        """Width and both roller counts as last sampled (None before the first pot sample)."""
+        if self.width_m is None:
+            return None
+        m = self.motion
+        return self.width_m, int(m.left.last_position), int(m.right.last_position)
+
+    def _start_proof(self, now_s: float) -> None:
+        """The table says firm: put the support torques on and watch before saying so."""
+        positions = self._positions()
+        if positions is None:
+            return
         p = self.p
         self.torques = Torques(p.support_squeeze_nm, p.support_roller_nm, p.support_roller_nm)
-        self.firm_at_s = now_s
-        self._enter(Phase.FIRM, Reason.NONE, now_s)
+        self.watch.start(*positions)
+        self._proving_since_s = now_s
+
+    def _prove(self, now_s: float) -> None:
+        """At every SYNC of the proof: a lapse restarts it; prove_s at rest is FIRM."""
+        since_s = self._proving_since_s
+        positions = self._positions()
+        if since_s is None or positions is None:
+            return
+        if self.watch.check(*positions) is not None:
+            # it moved under the support torques: not firm yet. The table has said "support
+            # and stop", so the support torques stay; the proof starts again from here. An
+            # object on its way out closes the hand to the stop (PUSHED_OUT) or runs into
+            # the grasp timeout; one that settles is proven at rest
+            self.proofs_failed += 1
+            self.watch.start(*positions)
+            self._proving_since_s = now_s
+            return
+        if now_s - since_s >= self.p.prove_s:
+            self._proving_since_s = None
+            self.firm_at_s = now_s
+            self._enter(Phase.FIRM, Reason.NONE, now_s)
+
+    def _watch_firm(self, now_s: float) -> None:
+        """FIRM, at every SYNC: still as firm as when declared? Else LOST, and open."""
+        positions = self._positions()
+        if positions is None:
+            return
+        lapse = self.watch.check(*positions)
+        if lapse is not None:
+            self.watch.stop()
+            self.torques = Torques(self.p.open_squeeze_nm, 0.0, 0.0)
+            self._enter(Phase.LOST, _LAPSE_REASONS[lapse], now_s)
 
     def _releasing(self, now_s: float) -> None:
         p = self.p
@@ -418,6 +541,8 @@ _PHASE_STEPS: Final = {
     Phase.APPROACH: GraspAlgorithm._approach,
     Phase.SQUEEZING: GraspAlgorithm._iterate,
     Phase.ACQUISITIVE: GraspAlgorithm._iterate,
+    Phase.FIRM: GraspAlgorithm._watch_firm,
     Phase.RELEASING: GraspAlgorithm._releasing,
     Phase.FAILED: GraspAlgorithm._failed,
+    Phase.LOST: GraspAlgorithm._failed,
 }

@@ -35,7 +35,7 @@ from canbench.firmware.drive.node import DrivePins, build_drive
 from canbench.firmware.runtime.mcu import Mcu
 from canbench.firmware.supervisor.app import supervisor_factory
 from canbench.firmware.supervisor.config import load_supervisor_config
-from canbench.firmware.supervisor.grasp import Phase, Reason
+from canbench.firmware.supervisor.grasp import OUTSIDE_THE_TABLE, Phase, Reason
 from canbench.firmware.supervisor.host_interface import (
     GRIPPER_COMMAND_ID,
     GRIPPER_STATUS_ID,
@@ -47,17 +47,20 @@ from canbench.plant.can.wire import CanWire
 from canbench.plant.gripper import GripperPlant, ObjectSpec, load_gripper_config
 from canbench.plant.gripper.config import GripperConfig
 from canbench.plant.kernel import PRIORITY_PLANT
+from canbench.tools.benches.grasp_judge import GraspJudge
 from canbench.tools.scenario import Parameter, Scenario
 
 CHANNEL = "can0"
 BITRATE_BPS = 1_000_000  # bus contract
 HOST_FILTER_MASK = 0x7FC  # the host hears 0x6F0..0x6F3 only
-GRASP_TYPE_NAMES = {0: None, 1: "squeezing", 2: "acquisitive"}
+GRASP_TYPE_NAMES = {0: None, 1: "squeezing", 2: "acquisitive", 3: "undetermined"}
 RECORD_PERIOD_S = 0.01  # bench recording of the plant's truth (plots, result)
 #: traces keep the last minute only, so a long soak run holds a bounded amount of memory
 TRACE_WINDOW_S = 60.0
 TRACE_SAMPLES = round(TRACE_WINDOW_S / RECORD_PERIOD_S)
 DROP_DISTANCE_M = 0.010  # an object that moves this far while "firm" was dropped
+#: a run that failed (FAILED, LOST) ends once the hand had this long to open again
+FAILED_SETTLE_S = 0.3
 
 
 @dataclass(frozen=True)
@@ -108,6 +111,7 @@ class HostNode:
         self.first_firm_grasp_type: int | None = None
         self.grasp_sent_s: list[float] = []
         self.firm_s: list[float] = []
+        self.failed_s: float | None = None  # when the phase last became FAILED or LOST
         self.released = 0
         self._pending = None
 
@@ -142,6 +146,11 @@ class HostNode:
             self.status_log.append((now, status))
         phase = Phase(status["Phase"])
         was = None if previous is None else Phase(previous["Phase"])
+        if phase in (Phase.FAILED, Phase.LOST):
+            if was is not phase:
+                self.failed_s = now
+        else:
+            self.failed_s = None
         if phase is Phase.IDLE and was is not Phase.IDLE:
             if not self.grasp_sent_s or self.cycle_period_s > 0:
                 self._later(0.0 if not self.grasp_sent_s else 0.2, Command.GRASP)
@@ -151,7 +160,7 @@ class HostNode:
                 self.first_firm_grasp_type = status["GraspType"]
             if self.cycle_period_s > 0:
                 self._later(self.cycle_period_s, Command.RELEASE)
-        elif phase is Phase.FAILED and was is not Phase.FAILED and self.cycle_period_s > 0:
+        elif phase in (Phase.FAILED, Phase.LOST) and was is not phase and self.cycle_period_s > 0:
             self._later(0.5, Command.GRASP)
 
     def _later(self, delay_s: float, command: Command) -> None:
@@ -244,6 +253,10 @@ class GripperScenario(Scenario):
         self.record_task = kernel.every(
             RECORD_PERIOD_S, self._record, name="gripper-record", priority=PRIORITY_PLANT
         )
+        self.judge = GraspJudge(self.plant)
+        self.judge_task = kernel.every(
+            sync_period_s, self._judge, name="gripper-judge", priority=PRIORITY_PLANT
+        )
         self.samples: deque[tuple[float, ...]] = deque(maxlen=TRACE_SAMPLES)
         self.start_pose = self.plant.mechanics.object_pose()
         g = self.plant.config.geometry
@@ -321,6 +334,10 @@ class GripperScenario(Scenario):
         )
         self._watch_drop(phase, x, y)
 
+    def _judge(self) -> None:
+        status = self.host.status
+        self.judge.judge(self.kernel.now_s, status is not None and status["Phase"] == Phase.FIRM)
+
     def _watch_drop(self, phase: int, x: float, y: float) -> None:
         if phase != Phase.FIRM:
             self._firm_pose = None
@@ -332,9 +349,14 @@ class GripperScenario(Scenario):
 
     # -- the runner's view --------------------------------------------------------------------
     def finished(self) -> bool:
-        if self.params["cycle_period_s"] > 0 or not self.host.firm_s:
+        """Held for hold_s after the first FIRM, or failed (FAILED, LOST) and reopened."""
+        host = self.host
+        if self.params["cycle_period_s"] > 0:
             return False
-        return self.kernel.now_s - self.host.firm_s[0] >= self.params["hold_s"]
+        now = self.kernel.now_s
+        if host.failed_s is not None and now - host.failed_s >= FAILED_SETTLE_S:
+            return True
+        return bool(host.firm_s) and now - host.firm_s[0] >= self.params["hold_s"]
 
     def result(self) -> dict[str, Any]:
         if self._closed_result is not None:
@@ -347,13 +369,23 @@ class GripperScenario(Scenario):
         firm_phase = status.get("Phase") == Phase.FIRM
         if firm_phase and not touching:
             self.dropped = True
+        truth = self.judge.result(self.kernel.now_s, firm_phase)
         first_firm = self.host.firm_s[0] if self.host.firm_s else None
         first_grasp = self.host.grasp_sent_s[0] if self.host.grasp_sent_s else None
         supervisor = self.supervisor.app
         return {
             "object": self.params["object"],
             "pose": self.params["pose"],
-            "grasped": bool(self.host.firm_s) and not self.dropped and touching,
+            "grasped": firm_phase
+            and not truth["false_firm"]
+            and truth["grasp_truth"] == "held"
+            and not self.dropped,
+            "grasp_truth": truth["grasp_truth"],
+            "firmware_agrees": firm_phase == (truth["grasp_truth"] == "held")
+            and not truth["false_firm"],
+            "false_firm": truth["false_firm"],
+            "truth_now": truth["truth_now"],
+            "truth_while_firm": truth["truth_while_firm"],
             "grasp_type": GRASP_TYPE_NAMES.get(_grasp_type(self.host)),
             "time_to_firm_grasp_s": (
                 None
@@ -370,6 +402,8 @@ class GripperScenario(Scenario):
             "reason": _name(Reason, status.get("Reason")),
             "fault_node": status.get("FaultNode", 0),
             "iterations": status.get("Iterations", 0),
+            "firm_proofs_failed": supervisor.grasp.proofs_failed if supervisor else None,
+            "logic_outside_table": OUTSIDE_THE_TABLE,
             "firm_grasps": len(self.host.firm_s),
             "releases": self.host.released,
             "contacts": _contacts(contacts),
@@ -397,6 +431,7 @@ class GripperScenario(Scenario):
         self._closed_result = self.result()
         self.plant_task.stop()
         self.record_task.stop()
+        self.judge_task.stop()
         for mcu in (self.supervisor, *self.drives.values()):
             mcu.hold_in_reset()
         self.host.close()
@@ -445,6 +480,7 @@ PHASE_COLOURS = {
     Phase.RELEASING: "#fff2cc",
     Phase.FAILED: "#e06666",
     Phase.FAULT: "#cc0000",
+    Phase.LOST: "#b4a7d6",
 }
 
 
@@ -546,7 +582,9 @@ def _plot_run(scenario: GripperScenario, path: Path) -> None:
         f"scrollic gripper: {scenario.params['object']} from {scenario.params['pose']}; "
         f"{r['grasp_type']} grasp, firm after {r['time_to_firm_grasp_s']} s, "
         f"offset {r['start_offset_mm']:.1f} -> {r['object_offset_mm']:.1f} mm"
-        + (", DROPPED" if r["dropped"] else ""),
+        + (", DROPPED" if r["dropped"] else "")
+        + f"; ends {r['phase']}/{r['reason']}, plant: {r['grasp_truth']}"
+        + (", FALSE FIRM" if r["false_firm"] else ""),
         fontsize=12,
     )
     fig.tight_layout(rect=(0, 0.06, 1, 0.97))

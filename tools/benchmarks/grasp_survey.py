@@ -29,9 +29,11 @@ from canbench.tools.sweep import Grid, Space, Sweep, run_sweep
 from canbench.tools.sweep.command import SWEEP_ERRORS, make_executor
 from canbench.tools.sweep.space import SpaceError, parse_seeds
 
-OBJECTS = ("sphere", "poly12", "poly16", "cube", "bar")
+OBJECTS = ("sphere", "poly12", "poly16", "cube", "cone", "bar")
 POSES = ("inside", "outside")
-EXPECTED_TYPE = {"inside": "squeezing", "outside": "acquisitive"}
+#: inside, the first touch may turn no roller before the gripper halts: the paper's rule then
+#: cannot classify, the grasp is UNDETERMINED (reported) and handled by the squeezing table
+EXPECTED_TYPES = {"inside": ("squeezing", "undetermined"), "outside": ("acquisitive",)}
 DURATION_S = 4.0
 FIRM_WITHIN_S = 3.0
 PEAK_SQUEEZE_NM = 1.4  # QT-0707B peak torque (paper)
@@ -44,7 +46,8 @@ MIN_OPENING_MM = 5.0
 def grasp_failures(result: dict[str, Any], pose: str) -> list[str]:
     """Why a gripper bench result is not a good grasp (empty: it is one).
 
-    Firm within FIRM_WITHIN_S, never dropped, of the type the pose calls for; the object drawn
+    Firm within FIRM_WITHIN_S, never dropped, no false FIRM (the bench's judge: the plant
+    agrees an object is held), of the type the pose calls for; the object drawn
     toward the centre, centred between the fingers, below the upper rollers' tops; held by both
     fingers short of the full stroke, never beyond the motor's peak torque; the figure-3 table
     iterated; no frame rejected by any node.
@@ -55,8 +58,10 @@ def grasp_failures(result: dict[str, Any], pose: str) -> list[str]:
         why.append(f"phase {r['phase']} ({r.get('reason')})")
     if not r["grasped"] or r["dropped"]:
         why.append(f"grasped={r['grasped']} dropped={r['dropped']}")
-    if r["grasp_type"] != EXPECTED_TYPE[pose]:
+    if r["grasp_type"] not in EXPECTED_TYPES[pose]:
         why.append(f"grasp type {r['grasp_type']}")
+    if r.get("false_firm"):
+        why.append("false FIRM (the plant shows no object held)")
     if r["time_to_firm_grasp_s"] is None or r["time_to_firm_grasp_s"] >= FIRM_WITHIN_S:
         why.append(f"time to firm {r['time_to_firm_grasp_s']}")
     if not r["object_offset_mm"] < r["start_offset_mm"] - DRAWN_IN_MM:
