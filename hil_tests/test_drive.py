@@ -18,11 +18,12 @@ from canbench.firmware.drive.cia402 import Cia402, State
 from canbench.firmware.drive.config import load_drive_config
 from canbench.firmware.drive.estimator import ConstantVelocityKalman
 from canbench.firmware.drive.node import DrivePins, build_drive
+from canbench.firmware.drive.safety import EMCY_OVER_CURRENT, Fault
 from canbench.firmware.supervisor.canopen_master import cia402_state
 from canbench.plant.gripper.config import load_gripper_config
 from canbench.plant.kernel import PRIORITY_PLANT
 from canbench.plant.motors.dc_motor import DcMotor
-from canbench.plant.motors.params import load_motor_params
+from canbench.plant.motors.params import load_amplifier_params, load_motor_params
 from canbench.plant.sensors.current_sensor import CurrentSensor, CurrentSensorFault
 from canbench.plant.sensors.encoder import EncoderFault, QuadratureEncoder
 from canbench.plant.sensors.potentiometer import Potentiometer, PotFault
@@ -51,6 +52,8 @@ class MotorRig:
         self.encoder = None if squeeze else QuadratureEncoder(cfg.encoder, rng("rig.encoder"))
         self.load = load or (lambda angle, speed: 0.0)
         self.volts = 0.0
+        self.bridge_on = False  # the drive's enable line: low at reset
+        self.clamp_v = load_amplifier_params().freewheel_clamp_v
         self.max_abs_current_a = 0.0
         self._sense()
         pins = DrivePins(
@@ -58,12 +61,16 @@ class MotorRig:
             current_sense_v=self.current_sensor.output_voltage_v,
             pot_v=self.pot.wiper_voltage_v if self.pot else None,
             encoder_edges=self.encoder.edge_index if self.encoder else None,
+            bridge_enable=self._set_bridge,
         )
         self.mcu = build_drive(world, instance, pins)
         world.kernel.every(PLANT_DT_S, self._step, priority=PRIORITY_PLANT, name="rig")
 
     def _set_volts(self, volts: float) -> None:
         self.volts = volts
+
+    def _set_bridge(self, enabled: bool) -> None:
+        self.bridge_on = enabled
 
     def _sense(self) -> None:
         s = self.motor.state
@@ -75,7 +82,11 @@ class MotorRig:
 
     def _step(self) -> None:
         s = self.motor.state
-        self.motor.step(self.volts, self.load(s.angle_rad, s.speed_rad_s), PLANT_DT_S)
+        load = self.load(s.angle_rad, s.speed_rad_s)
+        if self.bridge_on:
+            self.motor.step(self.volts, load, PLANT_DT_S)
+        else:
+            self.motor.step_open(self.clamp_v, load, PLANT_DT_S)
         self.max_abs_current_a = max(self.max_abs_current_a, abs(s.current_a))
         self._sense()
 
@@ -504,3 +515,130 @@ def test_the_supervisor_reads_each_statusword_the_drive_reports(state, extra_bit
     machine.state = state
     decoded = cia402_state(machine.statusword_base | extra_bits)
     assert decoded is not None and decoded.value == state.name.replace("_", " ").lower()
+
+
+# -- safe stops at top speed -----------------------------------------------------------------------
+# Each test spins a free motor (roller or squeeze, no load) to the speed its full torque command
+# reaches against its own back-EMF, then takes one transition by controlword, by option code or
+# by a lost master heartbeat. With the bridge off the motor's terminals float (plant/motors,
+# freewheeling diodes): no current flows while the back-EMF stays under the supply, so a stop
+# must never trip over-current, and the current must never exceed the drive's limit.
+SPIN_S = 0.04  # to top speed: a few mechanical time constants (J R / Kt Ke, 4-6 ms)
+AFTER_S = 0.08
+#: the squeeze motor's stroke is 16 rad, its pot leaves the valid band beyond: ramps steeper
+#: than the default torque slope keep the test inside it
+FAST_SLOPE_PERMILLE_S = 50_000
+
+
+def spun(instance: str, options: dict[int, int], heartbeat_loss: bool) -> Bench:
+    """A drive whose free motor runs at top speed; with `heartbeat_loss` the master's
+    heartbeat stopped first, so that the loss is detected while the motor runs flat out."""
+    bench = Bench(instance)
+    for index, code in options.items():
+        bench.supervisor.sdo_write(index, 0, "h", code)
+    if instance == "squeeze":
+        bench.supervisor.sdo_write(0x6087, 0, "I", FAST_SLOPE_PERMILLE_S)
+    bench.supervisor.enable(0)
+    if heartbeat_loss:
+        bench.supervisor.heartbeat.stop()  # lost 100-150 ms from now (three 50 ms periods)
+        bench.kernel.run_for(0.06)
+    bench.supervisor.command(0x0F, 1000)
+    bench.kernel.run_for(SPIN_S)
+    return bench
+
+
+def top_speed_rad_s(bench: Bench) -> float:
+    c = bench.config
+    return c.supply_v / c.back_emf_v_s_rad
+
+
+# (name, option writes, action, expected state, bridge on after)
+TRANSITIONS = [
+    ("disable voltage (9)", {}, ("cw", 0x00), State.SWITCH_ON_DISABLED, False),
+    ("shutdown (8), 605B=0", {}, ("cw", 0x06), State.READY_TO_SWITCH_ON, False),
+    ("shutdown (8), 605B=1 ramp", {0x605B: 1}, ("cw", 0x06), State.READY_TO_SWITCH_ON, False),
+    ("disable operation (5), 605C=1 ramp", {}, ("cw", 0x07), State.SWITCHED_ON, False),
+    ("disable operation (5), 605C=0", {0x605C: 0}, ("cw", 0x07), State.SWITCHED_ON, False),
+    ("quick stop (11), 605A=2", {}, ("cw", 0x02), State.SWITCH_ON_DISABLED, False),
+    ("quick stop (11), 605A=0", {0x605A: 0}, ("cw", 0x02), State.SWITCH_ON_DISABLED, False),
+    ("quick stop (11), 605A=1", {0x605A: 1}, ("cw", 0x02), State.SWITCH_ON_DISABLED, False),
+    ("quick stop (11), 605A=6 stays", {0x605A: 6}, ("cw", 0x02), State.QUICK_STOP_ACTIVE, True),
+    ("heartbeat lost, 6007=1 fault, 605E=2", {}, ("heartbeat",), State.FAULT, False),
+    ("heartbeat lost, 605E=0", {0x605E: 0}, ("heartbeat",), State.FAULT, False),
+    ("heartbeat lost, 605E=1", {0x605E: 1}, ("heartbeat",), State.FAULT, False),
+    ("heartbeat lost, 6007=2", {0x6007: 2}, ("heartbeat",), State.SWITCH_ON_DISABLED, False),
+    ("heartbeat lost, 6007=3", {0x6007: 3}, ("heartbeat",), State.SWITCH_ON_DISABLED, False),
+]
+
+
+@pytest.mark.parametrize("instance", ["left", "squeeze"])
+@pytest.mark.parametrize(
+    ("name", "options", "action", "expected", "bridge_after"),
+    TRANSITIONS,
+    ids=[t[0] for t in TRANSITIONS],
+)
+def test_a_stop_at_top_speed_never_trips_and_never_brakes(
+    instance, name, options, action, expected, bridge_after
+):
+    heartbeat = action[0] == "heartbeat"
+    bench = spun(instance, options, heartbeat)
+    try:
+        rig, app = bench.rig, bench.app
+        rig.max_abs_current_a = 0.0
+        since_s = bench.kernel.now_s
+        if heartbeat:
+            assert bench.kernel.run_until(lambda: app.state is not State.OPERATION_ENABLED, 0.15)
+        else:
+            bench.supervisor.command(action[1])
+        speed = rig.motor.state.speed_rad_s
+        assert speed > 0.85 * top_speed_rad_s(bench)  # the stop began flat out
+        # within the heartbeat timeout, or the slow-down ramp (0x6087: 0.1 s from full torque)
+        assert bench.kernel.run_until(lambda: app.state is expected, 0.25), app.state
+        bench.kernel.run_for(AFTER_S)
+        assert app.state is expected
+        assert rig.bridge_on is bridge_after
+        assert not app.faults & Fault.OVER_CURRENT.value.flag
+        emcys = [code for _, (code, *_) in bench.supervisor.emcys(since_s)]
+        assert EMCY_OVER_CURRENT not in emcys
+        assert rig.max_abs_current_a <= bench.config.rated_current_a  # the 0x6072 limit
+        # no current the drive did not intend: zero with the bridge off, or held at zero
+        assert abs(rig.motor.state.current_a) < 0.05
+        # and no braking: the motor coasts down on its own friction, it is not stopped
+        assert rig.motor.state.speed_rad_s > 0.3 * speed
+    finally:
+        bench.close()
+
+
+def test_an_unsupported_option_code_is_refused_by_the_sdo_server():
+    bench = Bench("left")
+    try:
+        node = NODES["left"]
+        bench.supervisor.sdo_write(0x605A, 0, "h", 3)  # "current limit": not supported
+        answers = [
+            bytes(m.data)
+            for _, m in bench.supervisor.frames
+            if m.arbitration_id == 0x580 + node and m.data[0] == 0x80
+        ]
+        assert answers and struct.unpack("<I", answers[-1][4:8])[0] == 0x06090030
+        o = bench.app.cia402.options  # the EDS defaults, the quick stop one unchanged
+        defaults = (o.quick_stop, o.shutdown, o.disable_operation, o.fault_reaction)
+        assert defaults + (o.abort_connection,) == (2, 0, 1, 2, 1)
+    finally:
+        bench.close()
+
+
+def test_back_emf_above_the_supply_brakes_through_the_diodes_only():
+    # a roller driven by the object faster than its own top speed: with the bridge off the
+    # diodes conduct once Ke w exceeds the supply; below it nothing flows
+    bench = Bench("left", lambda angle, speed: 0.25 if speed < 260.0 else 0.0)
+    try:
+        rig = bench.rig
+        bench.kernel.run_for(0.5)
+        c = bench.config
+        w = rig.motor.state.speed_rad_s
+        assert c.back_emf_v_s_rad * w > rig.clamp_v  # driven past the clamp
+        expected_a = (rig.clamp_v - c.back_emf_v_s_rad * w) / c.resistance_ohm
+        assert rig.motor.state.current_a == pytest.approx(expected_a, rel=0.05)
+        assert not rig.bridge_on
+    finally:
+        bench.close()

@@ -32,11 +32,17 @@ from canbench.firmware.canopen.device import CanopenDevice
 from canbench.firmware.canopen.nmt_slave import NmtState
 from canbench.firmware.canopen.sdo_abort import SdoAbort
 from canbench.firmware.drive.cia402 import (
+    ABORT_CONNECTION_CODES,
+    DISABLE_OPERATION_CODES,
+    FAULT_REACTION_CODES,
     POWERED,
+    QUICK_STOP_CODES,
+    SHUTDOWN_CODES,
     SW_CST_FOLLOWS,
     SW_INTERNAL_LIMIT,
     SW_TARGET_REACHED,
     Cia402,
+    Ramp,
     State,
 )
 from canbench.firmware.drive.config import DriveConfig
@@ -59,8 +65,14 @@ ADC_CURRENT: Final = "current"
 ADC_POT: Final = "pot"
 QDEC_ENCODER: Final = "encoder"
 PWM_MOTOR: Final = "motor"
+GPIO_BRIDGE_ENABLE: Final = "bridge_enable"
 EDS_FILE: Final = "dd_drive.eds"
 
+ABORT_CONNECTION: Final = 0x6007
+QUICK_STOP_OPTION: Final = 0x605A
+SHUTDOWN_OPTION: Final = 0x605B
+DISABLE_OPERATION_OPTION: Final = 0x605C
+FAULT_REACTION_OPTION: Final = 0x605E
 IDENTITY: Final = 0x1018
 SUB_SERIAL: Final = 4
 DIAGNOSTICS: Final = 0x2000
@@ -91,6 +103,16 @@ I16_MAX: Final = 2**15 - 1
 I32_MAX: Final = 2**31 - 1
 
 
+#: the stop option codes and the codes this drive supports (cia402.py)
+OPTION_CODES: dict[int, tuple[int, ...]] = {
+    QUICK_STOP_OPTION: tuple(QUICK_STOP_CODES),
+    SHUTDOWN_OPTION: tuple(SHUTDOWN_CODES),
+    DISABLE_OPERATION_OPTION: tuple(DISABLE_OPERATION_CODES),
+    FAULT_REACTION_OPTION: tuple(FAULT_REACTION_CODES),
+    ABORT_CONNECTION: ABORT_CONNECTION_CODES,
+}
+
+
 def eds_path() -> str:
     return str(resources.files("canbench.firmware.drive").joinpath(EDS_FILE))
 
@@ -107,6 +129,7 @@ class DriveApp:
         hal = mcu.hal
         self._adc_i = hal.adc[ADC_CURRENT]
         self._pwm = hal.pwm[PWM_MOTOR]
+        self._bridge = hal.gpio[GPIO_BRIDGE_ENABLE]  # high: the H-bridge drives the motor
         self._polarity = config.polarity
         # current sense: i = polarity * (counts * vref/full_scale - offset) / gain
         amps_per_volt = config.polarity / config.current_sense_gain_v_per_a
@@ -196,6 +219,17 @@ class DriveApp:
         od.set_hook(MAX_TORQUE, 0, self._write_max_torque)
         od.set_hook(TORQUE_SLOPE, 0, self._write_slope)
         od.set_hook(DIAGNOSTICS, SUB_CLEAR, self._clear_diagnostics)
+        for index in OPTION_CODES:
+            self._write_option(index, od.get(index, 0))  # the EDS default
+        od.set_hook(QUICK_STOP_OPTION, 0, lambda v: self._write_option(QUICK_STOP_OPTION, v))
+        od.set_hook(SHUTDOWN_OPTION, 0, lambda v: self._write_option(SHUTDOWN_OPTION, v))
+        od.set_hook(
+            DISABLE_OPERATION_OPTION, 0, lambda v: self._write_option(DISABLE_OPERATION_OPTION, v)
+        )
+        od.set_hook(
+            FAULT_REACTION_OPTION, 0, lambda v: self._write_option(FAULT_REACTION_OPTION, v)
+        )
+        od.set_hook(ABORT_CONNECTION, 0, lambda v: self._write_option(ABORT_CONNECTION, v))
         self._mode = int(od.get(MODES_OF_OPERATION))
         od.set(MODES_DISPLAY, 0, self._mode)
         self._max_permille = float(od.get(MAX_TORQUE))
@@ -209,6 +243,23 @@ class DriveApp:
         self._e_faults = od.entry(DIAGNOSTICS, SUB_FAULTS)
         self._apply_mode_to_rpdos()
         self._publish()
+
+    def _write_option(self, index: int, value: int | float) -> None:
+        """A stop option code (0x605A/B/C/E, 0x6007): supported codes only."""
+        code = int(value)
+        if code not in OPTION_CODES[index]:
+            raise SdoAbort(sdo_abort.VALUE_RANGE_EXCEEDED, f"option code {code} of {index:#06x}")
+        options = self.cia402.options
+        if index == QUICK_STOP_OPTION:
+            options.quick_stop = code
+        elif index == SHUTDOWN_OPTION:
+            options.shutdown = code
+        elif index == DISABLE_OPERATION_OPTION:
+            options.disable_operation = code
+        elif index == FAULT_REACTION_OPTION:
+            options.fault_reaction = code
+        else:
+            options.abort_connection = code
 
     def _write_mode(self, value: int | float) -> None:
         if value not in SUPPORTED_MODES:
@@ -235,7 +286,7 @@ class DriveApp:
         permille = min(limit, max(-limit, self._target_permille))
         self._limited = permille != self._target_permille
         self._target_a = permille * self._a_per_permille
-        if self.cia402.state is State.OPERATION_ENABLED:
+        if self.cia402.state is State.OPERATION_ENABLED and self.cia402.stopping_to is None:
             self._goal_a = self._target_a
 
     def _write_slope(self, value: int | float) -> None:
@@ -247,28 +298,50 @@ class DriveApp:
 
     # -- CiA 402 ------------------------------------------------------------------------------
     def _configure_ramp(self) -> None:
-        state = self.cia402.state
-        self._stopping = state in (State.QUICK_STOP_ACTIVE, State.FAULT_REACTION_ACTIVE)
-        if state is State.OPERATION_ENABLED:
+        """The demand's goal and step per fast tick in this state (and stop under way)."""
+        cia = self.cia402
+        state = cia.state
+        ramping_in_oe = state is State.OPERATION_ENABLED and cia.stopping_to is not None
+        self._stopping = ramping_in_oe or state in (
+            State.QUICK_STOP_ACTIVE,
+            State.FAULT_REACTION_ACTIVE,
+        )
+        if state is State.OPERATION_ENABLED and not ramping_in_oe:
             self._goal_a = self._target_a
             profile = self._mode == MODE_PROFILE_TORQUE
             self._step_a = self._slope_step_a if profile else math.inf
-        elif state is State.QUICK_STOP_ACTIVE:
-            self._goal_a, self._step_a = 0.0, self._quick_stop_step
-        elif state is State.FAULT_REACTION_ACTIVE:
-            self._goal_a = 0.0
-            self._step_a = self._fault_step if self._current_trusted else math.inf
+        elif self._stopping:
+            self._goal_a, self._step_a = 0.0, self._ramp_step(cia.ramp, state)
         else:
             self._goal_a, self._step_a, self._demand_a = 0.0, math.inf, 0.0
 
+    def _ramp_step(self, ramp: Ramp, state: State) -> float:
+        """Current step per fast tick of a reaction's ramp to zero. The quick-stop ramp of a
+        fault reaction is the fault-reaction time; an untrusted current is cut at once."""
+        if state is State.FAULT_REACTION_ACTIVE and not self._current_trusted:
+            return math.inf
+        if ramp is Ramp.SLOW_DOWN:
+            return self._slope_step_a
+        if ramp is Ramp.QUICK_STOP:
+            fault = state is State.FAULT_REACTION_ACTIVE
+            return self._fault_step if fault else self._quick_stop_step
+        return math.inf
+
     def _on_state(self, previous: State, state: State) -> None:
         self._powered = state in POWERED
-        if state is State.OPERATION_ENABLED and previous is not State.QUICK_STOP_ACTIVE:
+        self._bridge.write(self._powered)
+        entered = previous is not state
+        if state is State.OPERATION_ENABLED and entered and previous is not State.QUICK_STOP_ACTIVE:
             self.loop.reset()
             self._demand_a = 0.0
         if previous is State.FAULT and state is State.SWITCH_ON_DISABLED:
             self._clear_faults()
         self._configure_ramp()
+        if self._stopping and (entered or self.cia402.stopping_to is not None):
+            # a stop begins: the PI's integral may have wound up while the bridge voltage was
+            # at the supply (a motor run up to top speed), and would then hold a current the
+            # ramp to zero does not ask for; the feedforward carries the ramp without it
+            self.loop.reset()
         self._e_status.value = self.cia402.statusword_base
         if state is State.FAULT_REACTION_ACTIVE and not self._current_trusted:
             self.cia402.fault_reaction_done()  # the current is unknown: cut the bridge now
@@ -296,7 +369,9 @@ class DriveApp:
         self.cia402.fault()
 
     def _on_heartbeat_lost(self, node_id: int) -> None:
-        self._on_fault(Fault.HEARTBEAT, node_id)
+        """The abort connection option 0x6007: a fault, a command, or nothing."""
+        if self.cia402.connection_lost():
+            self._on_fault(Fault.HEARTBEAT, node_id)
 
     def _on_nmt_state(self, previous: NmtState, state: NmtState) -> None:
         if previous is NmtState.OPERATIONAL and state is not NmtState.OPERATIONAL:
@@ -343,10 +418,16 @@ class DriveApp:
             self._pwm.set_volts(volts * self._polarity)
 
     def _stop_done(self) -> None:
-        if self.cia402.state is State.QUICK_STOP_ACTIVE:
-            self.cia402.quick_stop_done()
+        cia = self.cia402
+        state = cia.state
+        if state is State.OPERATION_ENABLED:
+            cia.stop_done()  # a ramped 5, 6 or 8
+        elif state is State.QUICK_STOP_ACTIVE:
+            cia.quick_stop_done()
+            if cia.stays_in_quick_stop:
+                self._stopping = False  # codes 5, 6: hold zero current in QUICK STOP ACTIVE
         else:
-            self.cia402.fault_reaction_done()
+            cia.fault_reaction_done()
 
     def _estimate(self) -> None:
         if self._pot is not None:

@@ -6,7 +6,8 @@
 The pins are the plant side of the peripherals: `motor_volts(v)` takes the H-bridge output
 volts (positive closes / turns inward in the plant's convention), `current_sense_v()` returns
 the current-sense amplifier's output voltage, `pot_v()` the pot wiper voltage (squeeze drive),
-`encoder_edges()` the encoder's signed x4 edge index (roller drives).
+`encoder_edges()` the encoder's signed x4 edge index (roller drives), `bridge_enable(level)`
+the H-bridge's enable line.
 """
 # canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
@@ -19,12 +20,14 @@ from typing import Final
 from canbench.firmware.drive.app import (
     ADC_CURRENT,
     ADC_POT,
+    GPIO_BRIDGE_ENABLE,
     PWM_MOTOR,
     QDEC_ENCODER,
     DriveApp,
 )
 from canbench.firmware.drive.config import DriveConfig, DriveConfigError, load_drive_config
 from canbench.firmware.runtime.hal.adc import AdcChannel
+from canbench.firmware.runtime.hal.gpio import GpioPin
 from canbench.firmware.runtime.hal.pwm import PwmOutput
 from canbench.firmware.runtime.hal.qdec import QuadratureDecoder
 from canbench.firmware.runtime.mcu import Hal, Mcu
@@ -39,6 +42,9 @@ class DrivePins:
     current_sense_v: Callable[[], float]
     pot_v: Callable[[], float] | None = None
     encoder_edges: Callable[[], int] | None = None
+    #: the H-bridge enable line (high: the bridge drives the terminals; low, also at reset:
+    #: the transistors are off, the terminals float)
+    bridge_enable: Callable[[bool], None] | None = None
 
 
 def build_drive(
@@ -57,6 +63,7 @@ def build_drive(
     hal = Hal(
         adc={ADC_CURRENT: AdcChannel(pins.current_sense_v)},
         pwm={PWM_MOTOR: PwmOutput(pins.motor_volts, supply_v=config.supply_v)},
+        gpio={GPIO_BRIDGE_ENABLE: GpioPin(initial=False, on_change=pins.bridge_enable)},
     )
     if config.position_sensor == "pot":
         if pins.pot_v is None:

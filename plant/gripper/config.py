@@ -24,7 +24,12 @@ from importlib import resources
 from pathlib import Path
 from typing import Final
 
-from canbench.plant.motors import DcMotorParams, load_motor_params
+from canbench.plant.motors import (
+    AmplifierParams,
+    DcMotorParams,
+    load_amplifier_params,
+    load_motor_params,
+)
 from canbench.plant.sensors.current_sensor import CurrentSensorParams
 from canbench.plant.sensors.encoder import EncoderParams
 from canbench.plant.sensors.potentiometer import PotentiometerParams
@@ -123,6 +128,7 @@ class GripperConfig:
     encoder: EncoderParams
     squeeze_current_sensor: CurrentSensorParams
     roller_current_sensor: CurrentSensorParams
+    amplifier: AmplifierParams
 
     def __post_init__(self) -> None:
         g, pot = self.geometry, self.potentiometer
@@ -175,6 +181,7 @@ def load_gripper_config(path: Path | None = None, motors_path: Path | None = Non
             roller_current_sensor=CurrentSensorParams.from_table(
                 _section(tables, "current_sensor", "roller")
             ),
+            amplifier=load_amplifier_params(motors_path),
         )
     except TypeError as exc:
         raise GripperConfigError(f"{GRIPPER_TOML}: {exc}") from None

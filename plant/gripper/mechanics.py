@@ -23,6 +23,7 @@ the N plant steps since its last step, h = N dt (the mechanism's modes are far s
 current's L/R; with dt >= solver_period_s, N = 1).
 At each plant step, for each motor:
 1. its speed w is the one of the last pymunk step (squeeze: mean closing speed / r);
+   with its amplifier's bridge off the terminals float (DcMotor.couple_open);
 2. its step-averaged electromagnetic torque with w held, tau = a - c_e w
    (DcMotor.averaged_torque), is summed, and the current advances exactly over dt with w held
    (DcMotor.couple does both in one call).
@@ -133,6 +134,12 @@ class GripperMechanics:
         self._add_palm()
         self.object_body = self._add_object(obj) if obj is not None else None
         self._two_r = 2.0 * self._pinion_m
+        # each motor's amplifier bridge: on (drives the terminal volts) or off (the terminals
+        # float, DcMotor.couple_open); on until a drive's enable line says otherwise
+        self._clamp_v = config.amplifier.freewheel_clamp_v
+        self.squeeze_bridge_on = True
+        self.left_bridge_on = True
+        self.right_bridge_on = True
         self._squeeze_b = config.squeeze_motor.viscous_friction_nm_s_rad
         self._roller_b = config.roller_motor.viscous_friction_nm_s_rad
         # pymunk's Space.step wraps cpSpaceStep in bookkeeping for callbacks and for bodies
@@ -270,14 +277,27 @@ class GripperMechanics:
         once that reaches the solver period."""
         squeeze, left, right = self.squeeze_motor, self.left_motor, self.right_motor
         # 1.-2.: the speeds of the last pymunk step held
-        a, c_e = squeeze.couple(squeeze_v, squeeze.state.speed_rad_s, dt_s)
+        clamp_v = self._clamp_v
+        w = squeeze.state.speed_rad_s
+        if self.squeeze_bridge_on:
+            a, c_e = squeeze.couple(squeeze_v, w, dt_s)
+        else:
+            a, c_e = squeeze.couple_open(clamp_v, w, dt_s)
         sums = self._drive_sums
         sums[0] += a
         sums[1] += c_e
-        a, c_e = left.couple(left_v, left.state.speed_rad_s, dt_s)
+        w = left.state.speed_rad_s
+        if self.left_bridge_on:
+            a, c_e = left.couple(left_v, w, dt_s)
+        else:
+            a, c_e = left.couple_open(clamp_v, w, dt_s)
         sums[2] += a
         sums[3] += c_e
-        a, c_e = right.couple(right_v, right.state.speed_rad_s, dt_s)
+        w = right.state.speed_rad_s
+        if self.right_bridge_on:
+            a, c_e = right.couple(right_v, w, dt_s)
+        else:
+            a, c_e = right.couple_open(clamp_v, w, dt_s)
         sums[4] += a
         sums[5] += c_e
         self._motor_steps += 1

@@ -3,8 +3,9 @@
 Inputs: the motors' terminal voltages, held until changed (positive squeeze closes, positive
 roller voltage turns that finger's rollers inward): `set_motor_voltages(squeeze_v, left_v,
 right_v)`, or one motor's at a time with `set_squeeze_v` / `set_left_v` / `set_right_v` (the
-H-bridge pins a drive's HAL writes). Step: `step(dt_s)`. Outputs, for the firmware HAL (sensor
-objects, each read per sample):
+H-bridge pins a drive's HAL writes), and each bridge's enable line (`set_squeeze_bridge`, ...:
+off, the motor's terminals float; on until told otherwise). Step: `step(dt_s)`. Outputs, for
+the firmware HAL (sensor objects, each read per sample):
 - `pot.wiper_voltage_v()`: squeeze potentiometer wiper; rises as the gripper closes;
 - `left_encoder` / `right_encoder`: `edge_index()`, `ab_levels()` of the encoder on each upper
   roller; both count up for inward rotation;
@@ -99,6 +100,16 @@ class GripperPlant:
 
     def set_right_v(self, volts: float) -> None:
         self._right_v = float(volts)
+
+    def set_squeeze_bridge(self, enabled: bool) -> None:
+        """The squeeze amplifier's bridge enable line (off: the terminals float)."""
+        self.mechanics.squeeze_bridge_on = enabled
+
+    def set_left_bridge(self, enabled: bool) -> None:
+        self.mechanics.left_bridge_on = enabled
+
+    def set_right_bridge(self, enabled: bool) -> None:
+        self.mechanics.right_bridge_on = enabled
 
     def step(self, dt_s: float) -> None:
         if not dt_s > 0.0:

@@ -24,6 +24,17 @@ would change sign within a step stops at zero instead (no chatter). While the to
 active the step splits into an exact current update at the start speed and an exact mechanical
 update under the clamped torque (first-order accurate in the coupling).
 
+Bridge off. An amplifier whose bridge is disabled drives no voltage: its terminals float, and
+a winding current can only flow through the freewheeling (body) diodes back into the supply,
+which clamps the terminal voltage at V_c = V_supply + 2 V_diode against the current:
+
+    i > 0: V = -V_c,   i < 0: V = +V_c,   i = 0: no current while |Ke w| <= V_c
+
+so a current decays to zero (and stays there), and braking happens only when the back-EMF
+exceeds the clamp (then i_ss = (+-V_c - Ke w) / R is sustained). `couple_open` and `step_open`
+are `couple` and `step` with that terminal; within a step where the current reaches zero it
+stops there (the diodes block), integrated exactly in `couple_open`.
+
 Two ways to use the model:
 - standalone: `step(voltage_v, external_torque_nm, dt_s)` integrates everything above;
 - coupled to a multibody engine that owns the rotor inertia and friction (the gripper): call
@@ -192,6 +203,50 @@ class DcMotor:
         if abs(torque) > p.peak_torque_nm:
             return math.copysign(p.peak_torque_nm, torque), 0.0
         return a, c_e
+
+    def couple_open(self, clamp_v: float, speed_rad_s: float, dt_s: float) -> tuple[float, float]:
+        """`couple` with the bridge off: the freewheeling diodes clamp the terminal at
+        +-clamp_v against the current, and block once it is zero (module docstring)."""
+        p, s = self.params, self.state
+        emf = p.back_emf_v_s_rad * speed_rad_s
+        i0 = s.current_a
+        if i0 == 0.0 and -clamp_v <= emf <= clamp_v:
+            s.angle_rad += speed_rad_s * dt_s  # open circuit: no current, no torque
+            return 0.0, 0.0
+        volts = -clamp_v if i0 > 0.0 or (i0 == 0.0 and emf < -clamp_v) else clamp_v
+        i_ss = (volts - emf) / p.resistance_ohm
+        if i_ss * volts < 0.0 or i0 == 0.0:
+            return self.couple(volts, speed_rad_s, dt_s)  # sustained: the back-EMF drives it
+        # the current decays toward i_ss of the other sign: it stops at zero at t0
+        tau_e = p.electrical_time_constant_s
+        t0_s = tau_e * math.log((i0 - i_ss) / -i_ss)
+        if t0_s >= dt_s:
+            return self.couple(volts, speed_rad_s, dt_s)
+        # mean current over the step: the exponential up to t0, zero after
+        charge = i_ss * t0_s + (i0 - i_ss) * tau_e * -math.expm1(-t0_s / tau_e)
+        s.current_a = 0.0
+        s.angle_rad += speed_rad_s * dt_s
+        torque = p.torque_constant_nm_a * charge / dt_s
+        peak = p.peak_torque_nm
+        return min(peak, max(-peak, torque)), 0.0
+
+    def step_open(self, clamp_v: float, external_torque_nm: float, dt_s: float) -> DcMotorState:
+        """`step` with the bridge off (standalone use): the terminal voltage the diodes give
+        for the step, and the current held at zero once it reaches it."""
+        s = self.state
+        emf = self.params.back_emf_v_s_rad * s.speed_rad_s
+        i0 = s.current_a
+        blocked = i0 == 0.0 and -clamp_v <= emf <= clamp_v
+        if blocked:
+            volts = emf  # open circuit: the terminal follows the back-EMF
+        elif i0 > 0.0 or (i0 == 0.0 and emf < -clamp_v):
+            volts = -clamp_v
+        else:
+            volts = clamp_v
+        self.step(volts, external_torque_nm, dt_s)
+        if blocked or (i0 != 0.0 and s.current_a * i0 < 0.0):
+            s.current_a = 0.0
+        return s
 
     def advance_current(self, voltage_v: float, speed_rad_s: float, dt_s: float) -> float:
         """i1 = i_ss + (i0 - i_ss) exp(-dt R/L) with w held; returns the new current."""

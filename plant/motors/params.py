@@ -72,3 +72,36 @@ def load_motor_params(name: str, path: Path | None = None) -> DcMotorParams:
         return DcMotorParams(name=name, **table)
     except TypeError as exc:
         raise MotorConfigError(f"motor {name!r}: {exc}") from None
+
+
+@dataclass(frozen=True)
+class AmplifierParams:
+    """The servo amplifier's output stage as the motor sees it (H-bridge with body diodes)."""
+
+    supply_v: float
+    diode_drop_v: float
+
+    def __post_init__(self) -> None:
+        if not self.supply_v > 0 or self.diode_drop_v < 0:
+            raise MotorConfigError("amplifier: need supply_v > 0 and diode_drop_v >= 0")
+
+    @property
+    def freewheel_clamp_v(self) -> float:
+        """Terminal voltage with the bridge off and a current flowing: the supply plus the two
+        diodes the current returns through."""
+        return self.supply_v + 2.0 * self.diode_drop_v
+
+
+def load_amplifier_params(path: Path | None = None) -> AmplifierParams:
+    """The table [amplifier] of motors.toml (the shipped file unless `path` is given)."""
+    if path is None:
+        text = resources.files("canbench.plant.config").joinpath(MOTORS_TOML).read_text()
+    else:
+        text = Path(path).read_text()
+    table = tomllib.loads(text).get("amplifier")
+    if table is None:
+        raise MotorConfigError(f"{MOTORS_TOML}: missing table [amplifier]")
+    try:
+        return AmplifierParams(**table)
+    except TypeError as exc:
+        raise MotorConfigError(f"amplifier: {exc}") from None

@@ -214,6 +214,7 @@ class GripperScenario(Scenario):
                 "squeeze",
                 DrivePins(
                     motor_volts=plant.set_squeeze_v,
+                    bridge_enable=plant.set_squeeze_bridge,
                     current_sense_v=plant.squeeze_current.output_voltage_v,
                     pot_v=plant.pot.wiper_voltage_v,
                 ),
@@ -223,6 +224,7 @@ class GripperScenario(Scenario):
                 "left",
                 DrivePins(
                     motor_volts=plant.set_left_v,
+                    bridge_enable=plant.set_left_bridge,
                     current_sense_v=plant.left_current.output_voltage_v,
                     encoder_edges=plant.left_encoder.edge_index,
                 ),
@@ -232,6 +234,7 @@ class GripperScenario(Scenario):
                 "right",
                 DrivePins(
                     motor_volts=plant.set_right_v,
+                    bridge_enable=plant.set_right_bridge,
                     current_sense_v=plant.right_current.output_voltage_v,
                     encoder_edges=plant.right_encoder.edge_index,
                 ),
