@@ -40,6 +40,7 @@ class GraspJudge:
         self.first_lapse: tuple[float, list[str]] | None = None
         self.longest_lapse_s = 0.0
         self.false_firm = False
+        self.touched = False  # the object ever touched a roller: NO_OBJECT is then untrue
         self._lapse_since_s: float | None = None
 
     def why_not_held(self) -> list[str]:
@@ -66,6 +67,9 @@ class GraspJudge:
 
     def judge(self, now_s: float, firm: bool) -> None:
         """One sample: while the firmware says FIRM, does the plant agree?"""
+        if not self.touched:
+            c = self.plant.mechanics.contact_flags()
+            self.touched = c.left_upper or c.left_lower or c.right_upper or c.right_lower
         if not firm:
             self._end_lapse(now_s)
             return
@@ -106,4 +110,5 @@ class GraspJudge:
                 "first_lapse": None if first is None else [round(first[0], 4), first[1]],
             },
             "false_firm": false_firm,
+            "touched": self.touched,
         }

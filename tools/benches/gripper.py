@@ -387,6 +387,7 @@ class GripperScenario(Scenario):
             "firmware_agrees": firm_phase == (truth["grasp_truth"] == "held")
             and not truth["false_firm"],
             "false_firm": truth["false_firm"],
+            "plant_touched": truth["touched"],
             "truth_now": truth["truth_now"],
             "truth_while_firm": truth["truth_while_firm"],
             "grasp_type": GRASP_TYPE_NAMES.get(_grasp_type(self.host)),
