@@ -46,6 +46,56 @@ def test_grasp_ends_firm_with_the_object_drawn_in(obj, pose, seed):
     assert grasp_failures(summary["result"], pose) == []
 
 
+def test_a_perched_object_is_never_firm_and_its_failure_is_true():
+    # a sphere started 4 mm further out than the named outside pose: it rests on the upper
+    # rollers' tips, and the support torques push it out. The firmware used to say FIRM while
+    # the fingers closed to the stop; now the proof under the support torques sees the width
+    # fall, and the failure says the object was touched and pushed out
+    summary = run_scenario(
+        RunOptions(
+            "gripper",
+            duration_s=4.0,
+            params={"object": "sphere", "pose": "outside", "y_mm": 76.0, "hold_s": 2.0},
+        )
+    )
+    r = summary["result"]
+    assert (r["phase"], r["reason"]) == ("FAILED", "PUSHED_OUT")
+    assert r["firm_grasps"] == 0 and r["firm_proofs_failed"] >= 1
+    assert r["grasp_truth"] == "not held" and r["plant_touched"]
+    assert r["false_firm"] is False and r["firmware_agrees"] is True
+
+
+def test_the_summary_carries_the_plants_truth_beside_the_firmwares_phase():
+    summary = run_scenario(
+        RunOptions("gripper", duration_s=4.0, params={"object": "sphere", "hold_s": 1.0})
+    )
+    r = summary["result"]
+    assert (r["phase"], r["grasp_truth"], r["grasped"], r["false_firm"]) == (
+        "FIRM",
+        "held",
+        True,
+        False,
+    )
+    assert r["truth_while_firm"]["samples"] >= 190  # judged at every SYNC of the 1 s hold
+    assert set(r["logic_outside_table"]) >= {"approach speed loop", "roller speed limit"}
+
+
+def test_the_judge_calls_a_firm_report_on_an_empty_hand_false():
+    from canbench.plant.gripper import GripperPlant, ObjectSpec
+    from canbench.tools.benches.grasp_judge import ALLOWANCE_S, GraspJudge
+
+    far = ObjectSpec("sphere", size_m=0.05, x_m=0.0, y_m=0.3)  # out of the rollers' reach
+    judge = GraspJudge(GripperPlant(obj=far))
+    period_s = 0.005
+    for k in range(round(ALLOWANCE_S / period_s) + 2):
+        judge.judge(k * period_s, firm=True)
+    result = judge.result(1.0, firm_now=True)
+    assert result["false_firm"] is True and result["grasp_truth"] == "not held"
+    assert "no left contact" in result["truth_now"]
+    assert result["truth_while_firm"]["lapses"] == result["truth_while_firm"]["samples"]
+    assert result["touched"] is False
+
+
 def _bench(**params) -> tuple[World, GripperScenario]:
     world = World(seed=0)
     with use_world(world):
