@@ -104,7 +104,7 @@ I32_MAX: Final = 2**31 - 1
 
 
 #: the stop option codes and the codes this drive supports (cia402.py)
-OPTION_CODES: dict[int, tuple[int, ...]] = {
+OPTION_CODES: Final[dict[int, tuple[int, ...]]] = {
     QUICK_STOP_OPTION: tuple(QUICK_STOP_CODES),
     SHUTDOWN_OPTION: tuple(SHUTDOWN_CODES),
     DISABLE_OPERATION_OPTION: tuple(DISABLE_OPERATION_CODES),
