@@ -58,7 +58,8 @@ def test_run_writes_log_and_summary_and_prints_a_short_summary(tmp_path):
     assert code == 0
     data = json.loads(summary.read_text())
     assert data["params"]["rate_hz"] == 50.0 and data["seed"] == 4
-    assert data["result"] == {"sensor_frames": 25, "echoes": 25}
+    assert data["result"]["sensor_frames"] == 25 and data["result"]["echoes"] == 25
+    assert data["result"]["tx_queue_full"] == {"sensor": 0, "responder": 0}
     assert len(list(read_log(log))) == data["bus"]["frames"] == 50
     lines = dict(line.split(None, 1) for line in text.splitlines() if line.split())
     assert lines["scenario"] == "demo (seed 4)"

@@ -207,11 +207,11 @@ def test_grasp_survey_runs_cases_and_exits_nonzero_on_a_failure(capsys):
     assert main(one_case) == 0
     assert "sphere   inside     1/1" in capsys.readouterr().out
     # an object far beyond the rollers' reach is never grasped: the survey says so
-    code = main([*one_case, "--set", "y_mm=200"])
+    code = main([*one_case, "--set", "y_mm=90"])
     out = capsys.readouterr().out
     assert code == 1
     assert "FAIL sphere inside seed 0: phase" in out
-    assert "total 0/1 (y_mm=200;" in out
+    assert "total 0/1 (y_mm=90;" in out
 
 
 @pytest.mark.parametrize("setting", ["bogus=1", "plant_rate_hz=fast", "object=teapot"])

@@ -326,7 +326,7 @@ class PeriodicTask(_Event):
         if self._period_ns <= 0:
             raise KernelError(f"task {name!r}: period {period_s} s is below 1 ns")
         self._jitter_ns = seconds_to_ns(jitter_s)
-        self._rng = kernel.rng(f"jitter:{name}") if jitter_s > 0 else None
+        self._rng = kernel.rng(f"jitter:{name}") if self._jitter_ns > 0 else None
         self._next_nominal_ns = kernel.now_ns + seconds_to_ns(offset_s)
         self._schedule(self._next_nominal_ns)
 

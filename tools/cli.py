@@ -46,7 +46,7 @@ from canbench.tools.log_stats import (
 )
 from canbench.tools.recorder import LogWriteError, WireRecorder
 from canbench.tools.replay import LogReadError, LogReplayer
-from canbench.tools.scenario import ScenarioError
+from canbench.tools.scenario import ScenarioError, check_duration, settings
 from canbench.tools.scenarios import load_scenario, scenario_names
 from canbench.tools.sweep.command import (
     SWEEP_ERRORS,
@@ -259,7 +259,9 @@ def cmd_run(args: argparse.Namespace, out: TextIO) -> int:
     _check_output(args.log, "log", log=True)
     _check_output(args.summary, "summary")
     _check_output(args.plot, "plot")
-    params = dict(args.params)
+    params = settings(args.params)
+    if args.duration is not None:
+        check_duration(args.duration)
     realtime = args.realtime
     attachments: tuple[Callable[[Any], Callable[[], None] | None], ...] = ()
     if args.bridge is not None:

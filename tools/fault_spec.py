@@ -13,21 +13,25 @@ Grammar (also `FAULT_SPEC_HELP`, shown by `canbench run --help`):
     SPEC   := KIND ":" TARGET { ":" FIELD }
     FIELD  := KEY "=" VALUE | MODE
     "@T" at the end of any field is shorthand for at=T (frame faults: from=T)
-    times are virtual seconds, with an optional unit: 1.5, 1.5s, 20ms, 500us
-    identifiers are hex (0x181) or decimal; lists 0x181,0x182; ranges 0x700-0x77F
+    times are virtual seconds, with an optional unit: 1.5, 1.5s, 20ms, 500us, at most the
+    clock's end; identifiers are hex (0x181) or decimal; lists 0x181,0x182; ranges 0x700-0x77F;
+    an identifier a node sends is 11-bit (0..0x7FF) unless ext=yes; specs are ASCII
 
     drop:WIRE      [id=IDS] [sender=NODE] [from=T] [to=T|for=S] [p=P] [count=N] [receivers=A,B]
     corrupt:WIRE   [id=IDS] [sender=NODE] [from=T] [to=T|for=S] [p=P] [count=N] [receivers=A,B]
                    (receivers: a disturbance only they see; without, every node sees it)
     delay:WIRE     by=S [id=IDS] [sender=NODE] [from=T] [to=T|for=S] [p=P] [count=N]
-    babble:WIRE    id=ID [from=T] [to=T|for=S] [dlc=N] [period=S]
+    babble:WIRE    id=ID [ext=yes] [from=T] [to=T|for=S] [dlc=N] [period=S]
+    spoof:WIRE     id=ID after=ID data=HEX [ext=yes] [from=T] [to=T|for=S] [count=N]
+                   a second producer: one frame on id= after each frame on after=
     bus-off:NODE@T                 TEC past 255; the controller recovers after 128 x 11 bits
     disconnect:NODE@T [for=S]      cable cut; reconnected after S (never without for=)
     reset:NODE@T                   MCU reset: RAM lost, outputs to 0, boots again
     brown-out:NODE@T for=S         supply dip: dead for S, then a power-on boot
     hold-reset:NODE [@T] [for=S]   reset held (without @T the node never starts)
     overrun:NODE by=S [@T] [task=NAME] [for=S]   every activation costs S more
-    drift:NODE ppm=P               the oscillator runs P ppm fast (negative: slow), from power-on
+    drift:NODE ppm=P               the oscillator runs P ppm fast (negative: slow), from power-on;
+                                   |P| <= 15800 (1.58 %, the most any CAN bit timing tolerates)
     sensor:NAME:MODE [@T] [for=S] [sigma=V] [fraction=F] [value=V] [rail=high|low]
         MODE: open, noisy, disconnect, missing-edges, stuck, saturated, clear
 
@@ -47,11 +51,12 @@ from typing import Any
 
 import numpy as np
 
-from canbench.plant.can.babbler import CAN_EFF_MAX_ID, BabblingNode
+from canbench.plant.can.babbler import CAN_EFF_MAX_ID, CAN_SFF_MAX_ID, CLASSIC_MAX_DLC, BabblingNode
 from canbench.plant.can.controller import CanController
 from canbench.plant.can.faults import FaultKind, FrameFault, FrameSelector
+from canbench.plant.can.spoofer import SpoofingNode
 from canbench.plant.kernel import Kernel, seconds_to_ns
-from canbench.tools.scenario import ScenarioError
+from canbench.tools.scenario import CLOCK_END_S, ScenarioError
 
 FAULT_SPEC_HELP = """\
 fault specs (--fault SPEC, repeatable): KIND:TARGET[:FIELD...]; FIELD is key=value or a mode;
@@ -60,10 +65,12 @@ lists a,b and ranges a-b.
   drop|corrupt:WIRE [id=IDS] [sender=NODE] [from=T] [to=T|for=S] [p=P] [count=N]
                     [receivers=A,B] (drop: who loses it; corrupt: who sees the disturbance)
   delay:WIRE by=S [id=IDS] [sender=NODE] [from=T] [to=T|for=S] [p=P] [count=N]
-  babble:WIRE id=ID [from=T] [to=T|for=S] [dlc=N] [period=S]
+  babble:WIRE id=ID [ext=yes] [from=T] [to=T|for=S] [dlc=N] [period=S]
+  spoof:WIRE id=ID after=ID data=HEX [ext=yes] [from=T] [to=T|for=S] [count=N]
+                    (a second producer: a frame on id= after each frame on after=)
   bus-off:NODE@T | disconnect:NODE@T[:for=S] | reset:NODE@T | brown-out:NODE@T:for=S
   hold-reset:NODE[@T][:for=S] (no @T: never starts) | overrun:NODE:by=S[@T][:task=NAME][:for=S]
-  drift:NODE:ppm=P (from power-on)
+  drift:NODE:ppm=P (from power-on; |P| <= 15800)
   sensor:NAME:MODE[@T][:for=S] with MODE open | noisy[:sigma=V] | disconnect |
          missing-edges[:fraction=F] | stuck[:value=V] | saturated[:rail=high|low] | clear
 examples: corrupt:can0:p=0.01  drop:can0:id=0x181:from=1:to=2  delay:can0:id=0x080:by=2ms
@@ -72,7 +79,7 @@ examples: corrupt:can0:p=0.01  drop:can0:id=0x181:from=1:to=2  delay:can0:id=0x0
 FRAME_KINDS = {"drop": FaultKind.DROP, "corrupt": FaultKind.CORRUPT, "delay": FaultKind.DELAY}
 NODE_KINDS = ("bus-off", "disconnect", "reset", "brown-out", "hold-reset", "overrun", "drift")
 SENSOR_MODES = ("open", "noisy", "disconnect", "missing-edges", "stuck", "saturated", "clear")
-FAULT_KINDS = (*FRAME_KINDS, "babble", *NODE_KINDS, "sensor")
+FAULT_KINDS = (*FRAME_KINDS, "babble", "spoof", *NODE_KINDS, "sensor")
 
 #: Option keys each kind accepts ("at" is always accepted, through "@T" or at=T).
 _FRAME_KEYS = {"id", "sender", "from", "to", "for", "p", "count"}
@@ -80,7 +87,8 @@ _KEYS: dict[str, set[str]] = {
     "drop": _FRAME_KEYS | {"receivers"},
     "corrupt": _FRAME_KEYS | {"receivers"},
     "delay": _FRAME_KEYS | {"by"},
-    "babble": {"id", "from", "to", "for", "dlc", "period"},
+    "babble": {"id", "ext", "from", "to", "for", "dlc", "period"},
+    "spoof": {"id", "after", "data", "ext", "from", "to", "for", "count"},
     "bus-off": {"channel"},
     "disconnect": {"for", "channel"},
     "reset": set(),
@@ -93,12 +101,20 @@ _KEYS: dict[str, set[str]] = {
 _REQUIRED: dict[str, set[str]] = {
     "delay": {"by"},
     "babble": {"id"},
+    "spoof": {"id", "after", "data"},
     "brown-out": {"for"},
     "overrun": {"by"},
     "drift": {"ppm"},
 }
 _TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6}
-_TIME_RE = re.compile(r"^([-+]?(?:\d+\.?\d*|\.\d+)(?:e[-+]?\d+)?)(s|ms|us)?$", re.IGNORECASE)
+_TIME_RE = re.compile(
+    r"^([-+]?(?:\d+\.?\d*|\.\d+)(?:e[-+]?\d+)?)(s|ms|us)?$", re.IGNORECASE | re.ASCII
+)
+#: An oscillator off by more than this breaks CAN bit timing at any setting: the largest
+#: tolerance any bit timing allows is 1.58 % (Hartwich & Bassemir, "The Configuration of the
+#: CAN Bit Timing", Bosch 1999).
+MAX_DRIFT_PPM = 15_800.0
+_YES_NO = {"yes": True, "1": True, "true": True, "no": False, "0": False, "false": False}
 #: What a pin reads with the wire to its sensor cut: a pull-down takes it to 0 V (assumed).
 OPEN_PIN_V = 0.0
 #: Extra noise of a "noisy" sensor when no sigma= is given (assumed: a worn pot track).
@@ -139,6 +155,8 @@ def parse_fault(text: str) -> FaultSpec:
     if not isinstance(text, str) or not text.strip():
         raise FaultSpecError("empty fault spec (see --help for the fault grammar)")
     text = text.strip()
+    if not text.isascii():  # int() and float() would read full-width and other digits
+        raise _bad(text, "fault specs are ASCII (no full-width or other non-ASCII characters)")
     fields = text.split(":")
     kind = fields[0].strip().lower()
     if kind not in FAULT_KINDS:
@@ -220,8 +238,14 @@ def _convert(key: str, value: str, text: str) -> Any:
     try:
         if key in ("at", "from", "to", "for", "by", "period"):
             return _time_s(value)
-        if key == "id":
+        if key in ("id", "after"):
             return _ids(value)
+        if key == "ext":
+            if value.lower() not in _YES_NO:
+                raise _Invalid("ext is yes or no")
+            return _YES_NO[value.lower()]
+        if key == "data":
+            return _data(value)
         if key in ("p", "fraction"):
             number = float(value)
             if not 0.0 <= number <= 1.0:
@@ -231,11 +255,17 @@ def _convert(key: str, value: str, text: str) -> Any:
             number = int(value, 0)
             if number < (0 if key == "dlc" else 1):
                 raise _Invalid("too small")
+            if key == "dlc" and number > CLASSIC_MAX_DLC:
+                raise _Invalid(f"a classic frame carries at most {CLASSIC_MAX_DLC} bytes")
             return number
         if key in ("ppm", "sigma", "value"):
             number = float(value)
             if not math.isfinite(number):
                 raise _Invalid("not a finite number")
+            if key == "ppm" and abs(number) > MAX_DRIFT_PPM:
+                raise _Invalid(f"an oscillator CAN works with is within +-{MAX_DRIFT_PPM:g} ppm")
+            if key == "sigma" and number < 0:
+                raise _Invalid("a noise level is not negative")
             return number
         if key == "rail":
             if value.lower() not in ("high", "low"):
@@ -257,7 +287,18 @@ def _time_s(value: str) -> float:
     seconds = float(match.group(1)) * _TIME_UNITS[(match.group(2) or "s").lower()]
     if seconds < 0 or not math.isfinite(seconds):
         raise _Invalid("times must not be negative")
+    if seconds > CLOCK_END_S:
+        raise _Invalid(f"past the clock's end ({CLOCK_END_S:.0f} s)")
     return seconds
+
+
+def _data(value: str) -> bytes:
+    """Hex bytes of a frame's data field: 0F00E803 (or with a 0x prefix); at most 8 bytes."""
+    digits = value[2:] if value.lower().startswith("0x") else value
+    payload = bytes.fromhex(digits)
+    if len(payload) > CLASSIC_MAX_DLC:
+        raise _Invalid(f"a classic frame carries at most {CLASSIC_MAX_DLC} bytes")
+    return payload
 
 
 def _ids(value: str) -> frozenset[int]:
@@ -287,6 +328,14 @@ def _check_consistency(kind: str, mode: str | None, options: dict[str, Any], tex
         raise _bad(text, "the window ends before it starts")
     if kind == "babble" and len(options["id"]) != 1:
         raise _bad(text, "a babbling node floods one id")
+    if kind == "spoof" and (len(options["id"]) != 1 or len(options["after"]) != 1):
+        raise _bad(text, "a spoofer sends one id after one other id")
+    if kind in ("babble", "spoof") and not options.get("ext", False):
+        too_wide = [i for i in options["id"] if i > CAN_SFF_MAX_ID]
+        if too_wide:
+            raise _bad(
+                text, f"id {too_wide[0]:#x} is not an 11-bit identifier (ext=yes for 29 bits)"
+            )
     if kind == "delay" and not options["by"] > 0:
         raise _bad(text, "by= must be positive")
     if kind == "brown-out" and not options["for"] > 0:
@@ -329,6 +378,7 @@ class FaultInjector:
         self.events: list[FaultEvent] = []
         self.frame_faults: list[FrameFault] = []
         self.babblers: list[BabblingNode] = []
+        self.spoofers: list[SpoofingNode] = []
         self._pins: dict[int, _PinFault] = {}
 
     @classmethod
@@ -347,6 +397,8 @@ class FaultInjector:
             self._frame_fault(parsed)
         elif parsed.kind == "babble":
             self._babble(parsed)
+        elif parsed.kind == "spoof":
+            self._spoof(parsed)
         elif parsed.kind == "sensor":
             self._sensor_fault(parsed)
         else:
@@ -404,6 +456,10 @@ class FaultInjector:
         on_wire = {c.name for c in wire.controllers} | set(self.targets["nodes"])
         if sender is not None and sender not in on_wire:
             raise _bad(spec.text, f"no node named {sender!r} on {wire.name}")
+        unknown = sorted(options.get("receivers", frozenset()) - on_wire)
+        if unknown:
+            names = ", ".join(sorted(on_wire)) or "none"
+            raise _bad(spec.text, f"no receiver named {unknown[0]!r} on {wire.name} ({names})")
         start_s, end_s = self._window(spec)
         fault = FrameFault(
             FRAME_KINDS[spec.kind],
@@ -435,6 +491,7 @@ class FaultInjector:
                 start_s=start_s,
                 end_s=end_s,
                 dlc=spec.options.get("dlc", 8),
+                is_extended_id=spec.options.get("ext", False),
                 period_s=spec.options.get("period"),
                 name=name,
             )
@@ -442,6 +499,28 @@ class FaultInjector:
             raise _bad(spec.text, str(exc)) from None
         self.babblers.append(babbler)
         self._note(spec, f"{name} floods {can_id:#05x} on {wire.name} in [{start_s}, {end_s}) s")
+
+    def _spoof(self, spec: FaultSpec) -> None:
+        wire = self._target("wires", spec)
+        start_s, end_s = self._window(spec)
+        options = spec.options
+        (can_id,) = options["id"]
+        (after_id,) = options["after"]
+        taken = {c.name for c in wire.controllers}
+        name = next(n for i in range(1, 1000) if (n := f"spoofer{i}") not in taken)
+        spoofer = SpoofingNode(
+            wire,
+            can_id,
+            after_id,
+            options["data"],
+            is_extended_id=options.get("ext", False),
+            start_s=start_s,
+            end_s=end_s,
+            max_count=options.get("count"),
+            name=name,
+        )
+        self.spoofers.append(spoofer)
+        self._note(spec, f"{name} sends {can_id:#05x} after each {after_id:#05x} on {wire.name}")
 
     # -- nodes --------------------------------------------------------------------------------
     def _node_fault(self, spec: FaultSpec) -> None:

@@ -8,6 +8,7 @@ summary written, with `"interrupted": true` when a signal ended it.
 from __future__ import annotations
 
 import json
+import math
 import signal
 import time
 from collections.abc import Callable, Iterator, Mapping
@@ -24,7 +25,7 @@ from canbench.plant.world import World
 from canbench.tools.build_info import core_build
 from canbench.tools.fault_spec import apply_faults, parse_faults
 from canbench.tools.recorder import WireRecorder
-from canbench.tools.scenario import Scenario, ScenarioError
+from canbench.tools.scenario import Scenario, ScenarioError, check_duration
 from canbench.tools.scenarios import load_scenario
 
 SLICE_S = 0.05
@@ -75,12 +76,12 @@ def stop_on_signals(world: World) -> Iterator[dict[str, str]]:
 def run_scenario(options: RunOptions, progress: ProgressCallback | None = None) -> dict[str, Any]:
     """Assemble and run a scenario; returns the summary (also written if asked for)."""
     scenario_class = load_scenario(options.scenario)
-    duration_s = options.duration_s or scenario_class.default_duration_s
-    if not duration_s > 0:
-        raise ScenarioError(f"duration must be positive, got {duration_s} s")
-    if options.realtime_rate is not None and not options.realtime_rate > 0:
-        raise ScenarioError(f"real-time rate must be positive, got {options.realtime_rate}")
-    faults = parse_faults(options.faults)  # a bad spec fails before anything is built
+    duration_s = check_duration(options.duration_s or scenario_class.default_duration_s)
+    rate = options.realtime_rate
+    if rate is not None and not (rate > 0 and math.isfinite(rate)):
+        raise ScenarioError(f"real-time rate must be a positive number, got {rate}")
+    scenario_class.resolve(options.params)  # every parameter checked before anything is built
+    faults = parse_faults(options.faults)  # so is every fault spec
     world = World(seed=options.seed)
     with use_world(world):
         with ExitStack() as cleanup:  # closes in reverse order, whatever ends the run
@@ -186,9 +187,10 @@ def _pacing(world: World) -> dict[str, Any] | None:
     report = world.pacer.report if world.pacer is not None else None
     if report is None:
         return None
+    achieved = report.achieved_rate
     return {
         "target_rate": report.target_rate,
-        "achieved_rate": round(report.achieved_rate, 3),
+        "achieved_rate": round(achieved, 3) if math.isfinite(achieved) else None,
         "max_lateness_s": round(report.max_lateness_s, 6),
         "late_slices": report.late_slices,
         "slices": report.slices,
@@ -197,6 +199,18 @@ def _pacing(world: World) -> dict[str, Any] | None:
 
 def write_summary(path: Path, summary: Mapping[str, Any]) -> None:
     try:
-        Path(path).write_text(json.dumps(summary, indent=2, sort_keys=False) + "\n")
+        text = json.dumps(strict_json(summary), indent=2, sort_keys=False, allow_nan=False)
+        Path(path).write_text(text + "\n")
     except OSError as exc:
         raise OSError(exc.errno, f"cannot write summary {path}: {exc.strerror}") from exc
+
+
+def strict_json(value: Any) -> Any:
+    """The summary with every non-finite float as null: strict JSON has no NaN or Infinity."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, Mapping):
+        return {key: strict_json(item) for key, item in value.items()}
+    if isinstance(value, list | tuple):
+        return [strict_json(item) for item in value]
+    return value

@@ -151,6 +151,7 @@ class MotionCapture:
         self.bus = CanbenchBus(CHANNEL, world=world, node_name="mocap")
         self.sequence = 0
         self.sequence_total = 0
+        self.tx_failures = 0
         self.task = self.kernel.every(1.0 / rate_hz, self.sample, name="mocap")
 
     def sample(self) -> None:
@@ -158,7 +159,13 @@ class MotionCapture:
         self.sequence = (self.sequence + 1) & 0xFF
         self.sequence_total += 1
         msg = can.Message(arbitration_id=MOCAP_ID, data=payload, is_extended_id=False)
-        self.kernel.call_later(self.latency_s, lambda: self.bus.send(msg))
+        self.kernel.call_later(self.latency_s, lambda: self._send(msg))
+
+    def _send(self, msg: can.Message) -> None:
+        try:
+            self.bus.send(msg)
+        except can.CanError:  # TX queue full: the sample is lost, and counted
+            self.tx_failures += 1
 
     def close(self) -> None:
         self.task.stop()

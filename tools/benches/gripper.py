@@ -109,21 +109,24 @@ class HostNode:
         self.grasp_sent_s: list[float] = []
         self.firm_s: list[float] = []
         self.released = 0
+        self.tx_failures = 0
         self._pending = None
 
     def send(self, command: int, max_squeeze_mnm: int = 0) -> None:
         self.sequence = (self.sequence + 1) & 0xFF
         data = self.host.encode_command(command, self.sequence, max_squeeze_mnm)
-        self.bus.send(
-            can.Message(arbitration_id=GRIPPER_COMMAND_ID, data=data, is_extended_id=False)
-        )
-        if command == Command.GRASP:
+        if self.send_raw(data) and command == Command.GRASP:
             self.grasp_sent_s.append(self.kernel.now_s)
 
-    def send_raw(self, data: bytes) -> None:
-        self.bus.send(
-            can.Message(arbitration_id=GRIPPER_COMMAND_ID, data=data, is_extended_id=False)
-        )
+    def send_raw(self, data: bytes) -> bool:
+        """Queue a GripperCommand; a full TX queue is counted (python-can's CanError)."""
+        msg = can.Message(arbitration_id=GRIPPER_COMMAND_ID, data=data, is_extended_id=False)
+        try:
+            self.bus.send(msg)
+        except can.CanError:
+            self.tx_failures += 1
+            return False
+        return True
 
     def _on_frame(self, msg: can.Message) -> None:
         now = self.kernel.now_s
@@ -175,17 +178,35 @@ class GripperScenario(Scenario):
     parameters = (
         Parameter("object", "sphere", "object to grasp", choices=tuple(OBJECTS)),
         Parameter("pose", "inside", "named start pose", choices=POSES),
-        Parameter("x_mm", float("nan"), "start x of the object centre (overrides the pose)"),
-        Parameter("y_mm", float("nan"), "start y of the object centre (palm at 0)"),
-        Parameter("angle_deg", float("nan"), "start angle of the object"),
+        Parameter(
+            "x_mm", None, "start x of the object centre (overrides the pose; unset: the pose's)",
+            minimum=-20.0, maximum=20.0, kind=float,
+        ),
+        Parameter(
+            "y_mm", None, "start y of the object centre, palm at 0 (unset: the pose's)",
+            minimum=30.0, maximum=90.0, kind=float,
+        ),
+        Parameter(
+            "angle_deg", None, "start angle of the object (unset: the object's own)",
+            minimum=-180.0, maximum=180.0, kind=float,
+        ),
         Parameter("mass_kg", 0.03, "object mass", minimum=0.001, maximum=1.0),
-        Parameter("friction", 0.8, "object friction against the rollers", minimum=0.0),
+        Parameter(
+            "friction", 0.8, "object friction against the rollers (0: nothing draws it in)",
+            minimum=0.1, maximum=2.0,
+        ),
         Parameter("noise", True, "sensor noise (pot, current sensors)"),
-        Parameter("plant_rate_hz", 2000.0, "plant stepping rate", minimum=100.0, maximum=20000.0),
-        Parameter("sync_hz", 200.0, "CANopen SYNC rate", minimum=10.0, maximum=1000.0),
-        Parameter("cycle_period_s", 0.0, "> 0: hold this long, release, grasp again (soak)"),
-        Parameter("hold_s", 0.3, "time held firm before the run counts as finished", minimum=0),
-    )
+        Parameter("plant_rate_hz", 2000.0, "plant stepping rate", minimum=1000.0, maximum=4000.0),
+        Parameter("sync_hz", 200.0, "CANopen SYNC rate", minimum=50.0, maximum=500.0),
+        Parameter(
+            "cycle_period_s", 0.0, "> 0: hold this long, release, grasp again (soak)",
+            minimum=0.0, maximum=60.0,
+        ),
+        Parameter(
+            "hold_s", 0.3, "time held firm before the run counts as finished",
+            minimum=0.0, maximum=60.0,
+        ),
+    )  # fmt: skip
     default_duration_s = 5.0
 
     def __init__(self, world, params) -> None:
@@ -258,11 +279,11 @@ class GripperScenario(Scenario):
         p = self.params
         choice = OBJECTS[p["object"]]
         x, y = choice.inside_m if p["pose"] == "inside" else choice.outside_m
-        if not math.isnan(p["x_mm"]):
+        if p["x_mm"] is not None:
             x = p["x_mm"] * 1e-3
-        if not math.isnan(p["y_mm"]):
+        if p["y_mm"] is not None:
             y = p["y_mm"] * 1e-3
-        angle = choice.angle_rad if math.isnan(p["angle_deg"]) else math.radians(p["angle_deg"])
+        angle = choice.angle_rad if p["angle_deg"] is None else math.radians(p["angle_deg"])
         return ObjectSpec(
             choice.shape,
             size_m=choice.size_m,

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from canbench.tools.cli import key_value
-from canbench.tools.scenario import ScenarioError
+from canbench.tools.scenario import ScenarioError, settings
 from canbench.tools.sweep import Grid, Space, Sweep, run_sweep
 from canbench.tools.sweep.command import SWEEP_ERRORS, make_executor
 from canbench.tools.sweep.space import SpaceError, parse_seeds
@@ -125,7 +125,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, help="parallel trials (default: cores)")
     parser.add_argument("--out", type=Path, help="keep the sweep's rows (.jsonl/.csv/.parquet)")
     args = parser.parse_args(argv)
-    extra = dict(args.params)
+    try:
+        extra = settings(args.params)
+    except ScenarioError as exc:
+        parser.error(str(exc))
     if {"object", "pose"} & extra.keys():
         parser.error("the survey sets object and pose itself: use --objects and --poses")
     objects, poses = tuple(args.objects.split(",")), tuple(args.poses.split(","))
@@ -142,8 +145,8 @@ def main(argv: list[str] | None = None) -> int:
     report(rows, objects, poses, len(args.seeds))
     passed = sum(not judge(row) for row in rows)
     wall_s = time.perf_counter() - start
-    settings = ", ".join(f"{key}={value}" for key, value in extra.items()) or "defaults"
-    print(f"total {passed}/{len(rows)} ({settings}; {wall_s:.0f} s wall)")
+    given = ", ".join(f"{key}={value}" for key, value in extra.items()) or "defaults"
+    print(f"total {passed}/{len(rows)} ({given}; {wall_s:.0f} s wall)")
     return 0 if passed == len(rows) else 1
 
 

@@ -27,9 +27,10 @@ class DemoScenario(Scenario):
         Parameter("rate_hz", 100.0, "sensor frame rate", minimum=0.1, maximum=5000.0),
         Parameter("bitrate_bps", 500_000, "wire bitrate", minimum=10_000, maximum=1_000_000),
         Parameter(
-            "jitter_s", 50e-6, "seeded jitter of the sensor task (from the seed)", minimum=0.0
+            "jitter_s", 50e-6, "seeded jitter of the sensor task (from the seed)",
+            minimum=0.0, maximum=0.01,
         ),
-    )
+    )  # fmt: skip
     default_duration_s = 2.0
 
     def __init__(self, world, params) -> None:
@@ -39,6 +40,8 @@ class DemoScenario(Scenario):
         self.responder = CanbenchBus(node_name="responder", **wire_kwargs)
         self.counter = 0
         self.echoes = 0
+        #: frames a node could not queue (python-can's CanOperationError: TX queue full)
+        self.tx_failures = {"sensor": 0, "responder": 0}
         world.kernel.every(
             1.0 / self.params["rate_hz"],
             self._sense,
@@ -54,18 +57,28 @@ class DemoScenario(Scenario):
     def _sense(self) -> None:
         sample = round(1000 * math.sin(2 * math.pi * self.world.kernel.now_s))
         payload = self.counter.to_bytes(2, "little") + sample.to_bytes(2, "little", signed=True)
-        self.sensor.send(can.Message(arbitration_id=SENSOR_ID, data=payload, is_extended_id=False))
+        self._send(self.sensor, SENSOR_ID, payload)
         self.counter = (self.counter + 1) & 0xFFFF
 
     def _echo(self, msg: can.Message) -> None:
-        if msg.arbitration_id == SENSOR_ID:
-            self.responder.send(
-                can.Message(arbitration_id=ECHO_ID, data=msg.data, is_extended_id=False)
-            )
+        if msg.arbitration_id == SENSOR_ID and self._send(self.responder, ECHO_ID, msg.data):
             self.echoes += 1
 
+    def _send(self, bus: CanbenchBus, can_id: int, data: bytes | bytearray) -> bool:
+        """Queue a frame; a full TX queue is counted, as a node counts a refused send."""
+        try:
+            bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+        except can.CanError:
+            self.tx_failures[bus.controller.name] += 1
+            return False
+        return True
+
     def result(self) -> dict[str, Any]:
-        return {"sensor_frames": self.counter, "echoes": self.echoes}
+        return {
+            "sensor_frames": self.counter,
+            "echoes": self.echoes,
+            "tx_queue_full": dict(self.tx_failures),
+        }
 
     def close(self) -> None:
         self.sensor.shutdown()
