@@ -13,11 +13,13 @@ Tasks (declared here, ODrive style, each stage in a fixed order):
         heartbeats), produce the heartbeat, watch the supervisor's.
 
 Torque is commanded in per mille of rated torque (0x6071): i_ref = tq/1000 * tau_rated / Kt,
-limited by 0x6072. Mode 10 (cyclic synchronous torque) takes the target as it is, applied at
-SYNC through the synchronous RPDO1; mode 4 (profile torque) applies an RPDO at once and ramps
-the demand at the torque slope 0x6087. The fast loop touches no dictionary entry: SDO/PDO
-writes land in cached fields through write hooks, and the values TPDOs carry are published at
-each SYNC (and continuously while not OPERATIONAL, so SDO reads are fresh).
+limited by 0x6072 whoever writes 0x6071 (SDO or RPDO, the master or a spoofer); 0x6072 itself
+is refused (SDO abort 0x08000022) while OPERATION ENABLED. Mode 10 (cyclic synchronous torque)
+takes the target as it is, applied at SYNC through the synchronous RPDO1; mode 4 (profile
+torque) applies an RPDO at once and ramps the demand at the torque slope 0x6087. The fast
+loop touches no dictionary entry: SDO/PDO writes land in cached fields through write hooks, and
+the values TPDOs carry are published at each SYNC (and continuously while not OPERATIONAL, so
+SDO reads are fresh).
 """
 # canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
@@ -227,6 +229,10 @@ class DriveApp:
         self._update_target()
 
     def _write_max_torque(self, value: int | float) -> None:
+        """The torque limit is configuration: fixed while the drive can produce torque, so a
+        frame from any node (CANopen has no authentication) cannot raise it mid-grasp."""
+        if self.cia402.state is State.OPERATION_ENABLED:
+            raise SdoAbort(sdo_abort.CANNOT_TRANSFER_DEVICE_STATE, "max torque while enabled")
         self._max_permille = float(value)
         self._update_target()
 

@@ -13,7 +13,11 @@ Tasks (declared here, with their periods):
 Safety: a drive whose heartbeat is lost (or that resets, or that sends an EMCY with an error)
 makes the supervisor release the grasp at once: all torques to zero and every drive to
 "disable voltage" (torque off, the backdrivable motors let go), phase FAULT with the reason and
-the node on GripperStatus. RESET_FAULT from the host clears it once every drive is back.
+the node on GripperStatus. RESET_FAULT from the host clears it once every drive is back. So do
+the bus guard's alarms (`bus_guard.py`): a frame on an identifier only the supervisor produces
+(FOREIGN_FRAME; an NMT command: FOREIGN_NMT) and a drive whose heartbeat says it left
+OPERATIONAL (DRIVE_NOT_OPERATIONAL). At boot each drive's 0x6072 is set to the supervisor's cap
+for that joint, so a spoofed target torque is clamped by the drive itself.
 """
 # canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
@@ -25,12 +29,21 @@ from canbench.firmware.canopen.cob_id import HEARTBEAT_BASE
 from canbench.firmware.canopen.nmt_slave import NmtState
 from canbench.firmware.runtime.hal.can import data_frame
 from canbench.firmware.runtime.mcu import Mcu
+from canbench.firmware.supervisor.bus_guard import (
+    ALARM_DRIVE_NOT_OPERATIONAL,
+    ALARM_FOREIGN_FRAME,
+    ALARM_FOREIGN_NMT,
+    BusGuard,
+    produced_ids,
+)
 from canbench.firmware.supervisor.canopen_master import CanopenMaster, MasterEvent
 from canbench.firmware.supervisor.config import SupervisorConfig, load_supervisor_config
 from canbench.firmware.supervisor.decision_table import GraspType
 from canbench.firmware.supervisor.grasp import GraspAlgorithm, Phase, Reason, Torques
 from canbench.firmware.supervisor.host_interface import (
     GRIPPER_COMMAND_ID,
+    GRIPPER_STATUS_ID,
+    GRIPPER_TORQUES_ID,
     Command,
     CommandResult,
     HostCommand,
@@ -41,6 +54,11 @@ from canbench.firmware.supervisor.host_interface import (
 EMCY_NO_ERROR: Final = 0x0000
 GRASP_TYPE_CODES: Final = {None: 0, GraspType.SQUEEZING: 1, GraspType.ACQUISITIVE: 2}
 _FAULT_REASONS: Final = {"lost": Reason.HEARTBEAT_LOST, "reset": Reason.HEARTBEAT_LOST}
+_ALARM_REASONS: Final = {
+    ALARM_FOREIGN_FRAME: Reason.FOREIGN_FRAME,
+    ALARM_FOREIGN_NMT: Reason.FOREIGN_NMT,
+    ALARM_DRIVE_NOT_OPERATIONAL: Reason.DRIVE_NOT_OPERATIONAL,
+}
 
 
 class SupervisorApp:
@@ -51,7 +69,15 @@ class SupervisorApp:
         self.config = c = config
         b, d = c.bus, c.drives
         self.nodes = {d.squeeze_node: "squeeze", d.left_node: "left", d.right_node: "right"}
-        self.master = CanopenMaster(b, self.nodes, self._send)
+        limits = {
+            d.squeeze_node: c.grasp.max_squeeze_nm,
+            d.left_node: c.grasp.max_roller_nm,
+            d.right_node: c.grasp.max_roller_nm,
+        }
+        self.master = CanopenMaster(b, self.nodes, self._send, limits)
+        drive_nodes = tuple(self.nodes)
+        host_ids = (GRIPPER_STATUS_ID, GRIPPER_TORQUES_ID)
+        self.guard = BusGuard(produced_ids(b.node_id, drive_nodes, host_ids), drive_nodes)
         self.grasp = GraspAlgorithm(
             c.grasp, c.motion, c.mechanics, c.decision_every_cycles, b.sync_period_s
         )
@@ -97,6 +123,12 @@ class SupervisorApp:
 
     def _receive(self, now_s: float) -> None:
         for msg in self.mcu.can.drain():
+            alarm = self.guard.check(msg)
+            if alarm:
+                self._on_alarm(alarm, now_s)
+                if alarm != ALARM_DRIVE_NOT_OPERATIONAL:
+                    self.rejected_frames += 1  # another node's frame on one of ours
+                    continue
             try:
                 if msg.arbitration_id == GRIPPER_COMMAND_ID and not msg.is_extended_id:
                     self._on_command(self.host.decode_command(msg), now_s)
@@ -163,6 +195,14 @@ class SupervisorApp:
         self.grasp.fault(now_s, reason)
         self.master.disable_all()
 
+    def _on_alarm(self, alarm: int, now_s: float) -> None:
+        """Interference the bus guard saw: release and say why, as for a lost drive."""
+        if self.grasp.phase is Phase.FAULT:
+            return
+        self.fault_node = self.guard.node
+        self.grasp.fault(now_s, _ALARM_REASONS[alarm])
+        self.master.disable_all()
+
     # -- host commands ------------------------------------------------------------------------
     def _on_command(self, decoded: HostCommand | Rejected, now_s: float) -> None:
         self.commands.append(decoded)
@@ -172,7 +212,9 @@ class SupervisorApp:
         g, ok = self.grasp, False
         match decoded.command:
             case Command.GRASP:
-                self.max_squeeze_nm = decoded.max_squeeze_nm or self.config.grasp.max_squeeze_nm
+                # the drive holds the configured cap (0x6072): a host limit can only lower it
+                cap = self.config.grasp.max_squeeze_nm
+                self.max_squeeze_nm = min(decoded.max_squeeze_nm or cap, cap)
                 ok = g.start_grasp(now_s)
             case Command.RELEASE:
                 ok = g.release(now_s)

@@ -5,7 +5,9 @@ What it does, in the order a drive sees it:
 1. waits for the drive's heartbeat (its boot-up message or a periodic one);
 2. configures it by expedited SDO: writes 0x6060 modes of operation (10 cyclic synchronous
    torque, or 4 profile torque), reads back 0x6061 and reads 0x6076 rated torque (mN m), which
-   turns the supervisor's N m into the drive's per mille;
+   turns the supervisor's N m into the drive's per mille, then writes 0x6072 max torque: the
+   supervisor's cap for that joint, a limit the drive enforces on every target torque whoever
+   sends it (and refuses to change while OPERATION ENABLED);
 3. once all three are configured: NMT start (all nodes) so that PDOs flow;
 4. takes each drive through the CiA 402 power state machine with the controlword in RPDO1,
    reading the statusword from TPDO1: switch on disabled -> ready to switch on -> switched on
@@ -52,6 +54,7 @@ from canbench.firmware.supervisor.config import BusParams
 OD_MODES_OF_OPERATION: Final = 0x6060
 OD_MODES_DISPLAY: Final = 0x6061
 OD_RATED_TORQUE: Final = 0x6076
+OD_MAX_TORQUE: Final = 0x6072
 
 CW_DISABLE_VOLTAGE: Final = 0x0000
 CW_SHUTDOWN: Final = 0x0006
@@ -212,9 +215,12 @@ class CanopenMaster:
         params: BusParams,
         drives: dict[int, str],
         send: Callable[[Frame], bool],
+        limits_nm: dict[int, float] | None = None,
     ) -> None:
         self.p = params
         self.send = send
+        #: each drive's torque cap (N m), written to its 0x6072 at configuration
+        self.limits_nm = limits_nm or {}
         self.drives = {node: DriveProxy(node, name) for node, name in drives.items()}
         self.rejected_frames = 0
         self.started = False  # NMT start sent
@@ -334,6 +340,14 @@ class CanopenMaster:
                 self._sdo_failed(drive, f"0x6076 rated torque reads {value}")
                 return
             drive.rated_torque_mnm = value
+            limit_nm = self.limits_nm.get(drive.node_id)
+            if limit_nm is None:
+                configured(None)
+                return
+            limit = abs(self.permille(drive, limit_nm))
+            self._sdo(drive, OD_MAX_TORQUE, 0, limit, 2, False, configured)
+
+        def configured(_value: int | None) -> None:
             if drive.phase is DrivePhase.CONFIGURING:
                 drive.phase = DrivePhase.CONFIGURED
 

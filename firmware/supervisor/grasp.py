@@ -66,6 +66,10 @@ class Reason(IntEnum):
     DRIVE_NOT_ENABLED = 8
     SENSOR_STALE = 9
     RELEASED = 10
+    # interference (bus_guard.py); 20 on, clear of the grasp's own reasons
+    FOREIGN_FRAME = 20
+    FOREIGN_NMT = 21
+    DRIVE_NOT_OPERATIONAL = 22
 
 
 class Side(Enum):

@@ -84,6 +84,12 @@ class HostInterface:
         self._command = db.get_message_by_frame_id(GRIPPER_COMMAND_ID)
         self._status = db.get_message_by_frame_id(GRIPPER_STATUS_ID)
         self._torques = db.get_message_by_frame_id(GRIPPER_TORQUES_ID)
+        #: the values the DBC defines (VAL_) for each enumerated GripperStatus signal
+        self._status_values = {
+            signal.name: frozenset(int(value) for value in signal.choices)
+            for signal in self._status.signals
+            if signal.choices
+        }
 
     def decode_command(self, msg: CanFrame) -> HostCommand | Rejected:
         data = bytes(msg.data)
@@ -153,6 +159,26 @@ class HostInterface:
 
     def decode_torques(self, data: bytes) -> dict[str, float]:
         return self._torques.decode(data, decode_choices=False)
+
+    def checked_status(self, msg: CanFrame) -> dict[str, int] | None:
+        """A GripperStatus as the host may trust it, or None: wrong length, a remote frame, or
+        a Phase, GraspType, Reason or CommandResult value the DBC does not define."""
+        data = bytes(msg.data)
+        if msg.is_remote_frame or len(data) != self._status.length:
+            return None
+        status = self.decode_status(data)
+        for signal, defined in self._status_values.items():
+            if status[signal] not in defined:
+                return None
+        return status
+
+    def checked_torques(self, msg: CanFrame) -> dict[str, float] | None:
+        """GripperTorques, or None for a frame of the wrong length or a remote frame (every
+        value of its signals is defined)."""
+        data = bytes(msg.data)
+        if msg.is_remote_frame or len(data) != self._torques.length:
+            return None
+        return self.decode_torques(data)
 
 
 def _i16(value: float) -> int:

@@ -82,7 +82,7 @@ class Sweep:
 
 def _typed(scenario_class: Any, values: Mapping[str, Any]) -> dict[str, Any]:
     """Numbers from a range or a sampler given to an int parameter must be whole numbers."""
-    kinds = {p.name: type(p.default) for p in scenario_class.parameters}
+    kinds = {p.name: p.kind for p in scenario_class.parameters}
     typed: dict[str, Any] = {}
     for name, value in values.items():
         if kinds.get(name) is int and isinstance(value, float):
