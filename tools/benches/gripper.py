@@ -52,6 +52,9 @@ from canbench.tools.scenario import Parameter, Scenario
 CHANNEL = "can0"
 BITRATE_BPS = 1_000_000  # bus contract
 HOST_FILTER_MASK = 0x7FC  # the host hears 0x6F0..0x6F3 only
+MALFORMED_KEYS = (GRIPPER_STATUS_ID, GRIPPER_TORQUES_ID)
+#: a status older than this many of its periods is stale: one may be lost or late (assumed)
+STATUS_STALE_PERIODS = 2.0
 GRASP_TYPE_NAMES = {0: None, 1: "squeezing", 2: "acquisitive"}
 RECORD_PERIOD_S = 0.01  # bench recording of the plant's truth (plots, result)
 #: traces keep the last minute only, so a long soak run holds a bounded amount of memory
@@ -100,6 +103,9 @@ class HostNode:
         self.bus.controller.add_rx_handler(self._on_frame)
         self.sequence = 0
         self.status: dict[str, int] | None = None
+        self.status_s: float | None = None
+        #: frames on the supervisor's ids that did not decode (wrong length, undefined values)
+        self.malformed = {"GripperStatus": 0, "GripperTorques": 0}
         self.torques: dict[str, float] | None = None
         self.status_log: deque[tuple[float, dict[str, int]]] = deque(maxlen=TRACE_SAMPLES)
         self.torque_log: deque[tuple[float, float, float, float, float]] = deque(
@@ -129,18 +135,27 @@ class HostNode:
         return True
 
     def _on_frame(self, msg: can.Message) -> None:
+        """Frames from the wire are untrusted: a malformed one is counted, never raised."""
+        if msg.is_extended_id or msg.arbitration_id not in MALFORMED_KEYS:
+            return
         now = self.kernel.now_s
         if msg.arbitration_id == GRIPPER_TORQUES_ID:
-            t = self.host.decode_torques(bytes(msg.data))
+            t = self.host.checked_torques(msg)
+            if t is None:
+                self.malformed["GripperTorques"] += 1
+                return
             self.torques = t
             self.torque_log.append(
                 (now, t["SqueezeTorque"], t["LeftTorque"], t["RightTorque"], t["OpeningWidth"])
             )
             return
-        if msg.arbitration_id != GRIPPER_STATUS_ID:
+        status = self.host.checked_status(msg)
+        if status is None:
+            self.malformed["GripperStatus"] += 1
             return
         previous = self.status
-        status = self.status = self.host.decode_status(bytes(msg.data))
+        self.status = status
+        self.status_s = now
         if previous is None or previous != status:
             self.status_log.append((now, status))
         phase = Phase(status["Phase"])
@@ -361,6 +376,9 @@ class GripperScenario(Scenario):
         if self._closed_result is not None:
             return self._closed_result
         status = self.host.status or {}
+        age_s = None if self.host.status_s is None else self.kernel.now_s - self.host.status_s
+        stale_after_s = STATUS_STALE_PERIODS * self.supervisor_config.bus.status_period_s
+        stale = age_s is not None and age_s > stale_after_s
         pose = self.plant.mechanics.object_pose()
         contacts = self.plant.mechanics.contact_flags()
         touching = contacts.left_upper or contacts.left_lower
@@ -387,7 +405,10 @@ class GripperScenario(Scenario):
             "opening_width_mm": round(self.plant.mechanics.opening_width_m() * 1e3, 2),
             "peak_squeeze_torque_nm": round(self.peak_squeeze_nm, 4),
             "dropped": self.dropped,
-            "phase": _name(Phase, status.get("Phase")),
+            "phase": "STALE" if stale else _name(Phase, status.get("Phase")),
+            "last_phase": _name(Phase, status.get("Phase")),
+            "status_age_s": None if age_s is None else round(age_s, 4),
+            "malformed_host_frames": dict(self.host.malformed),
             "reason": _name(Reason, status.get("Reason")),
             "fault_node": status.get("FaultNode", 0),
             "iterations": status.get("Iterations", 0),

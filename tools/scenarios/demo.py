@@ -13,11 +13,13 @@ from typing import Any
 import can
 
 from canbench.busdrivers.interface import CanbenchBus
+from canbench.plant.can.message import CanFrame
 from canbench.plant.can.wire import CanWire
 from canbench.tools.scenario import Parameter, Scenario
 
 SENSOR_ID = 0x020  # clear of every CANopen service and CKBot identifier
 ECHO_ID = 0x021
+SENSOR_DLC = 4  # counter (u16) and sample (i16)
 
 
 class DemoScenario(Scenario):
@@ -40,6 +42,8 @@ class DemoScenario(Scenario):
         self.responder = CanbenchBus(node_name="responder", **wire_kwargs)
         self.counter = 0
         self.echoes = 0
+        #: sensor-id frames the responder refused: the wrong length, or a remote frame
+        self.malformed = 0
         #: frames a node could not queue (python-can's CanOperationError: TX queue full)
         self.tx_failures = {"sensor": 0, "responder": 0}
         world.kernel.every(
@@ -60,8 +64,13 @@ class DemoScenario(Scenario):
         self._send(self.sensor, SENSOR_ID, payload)
         self.counter = (self.counter + 1) & 0xFFFF
 
-    def _echo(self, msg: can.Message) -> None:
-        if msg.arbitration_id == SENSOR_ID and self._send(self.responder, ECHO_ID, msg.data):
+    def _echo(self, msg: CanFrame) -> None:
+        if msg.arbitration_id != SENSOR_ID or msg.is_extended_id:
+            return
+        if msg.is_remote_frame or len(msg.data) != SENSOR_DLC:
+            self.malformed += 1
+            return
+        if self._send(self.responder, ECHO_ID, msg.data):
             self.echoes += 1
 
     def _send(self, bus: CanbenchBus, can_id: int, data: bytes | bytearray) -> bool:
@@ -77,6 +86,7 @@ class DemoScenario(Scenario):
         return {
             "sensor_frames": self.counter,
             "echoes": self.echoes,
+            "malformed": self.malformed,
             "tx_queue_full": dict(self.tx_failures),
         }
 
