@@ -7,7 +7,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -21,7 +20,6 @@ from canbench.tools.scenarios.demo import DemoScenario
 
 #: A bus at 100 % load: a babbler fills every idle bit, with 1 % corruption on top.
 FULL_LOAD = ("babble:can0:id=0x7F0", "corrupt:can0:p=0.01")
-NOBODY_UID = 65534  # the unprivileged user a root test drops to, so permissions bite
 SIGNAL_WAIT_S = 60.0  # wall-clock bound on each subprocess step (never a measured timing)
 CLI = [sys.executable, "-m", "canbench.tools.cli"]
 
@@ -144,32 +142,34 @@ def test_the_cli_reports_a_full_disk_in_one_line(full_disk_log, what):
 
 
 @pytest.fixture
-def read_only_folder():
-    """A folder this test's CLI process cannot write to (as root: dropped to nobody)."""
-    root = Path(tempfile.mkdtemp(prefix="canbench-ro-"))
-    root.chmod(0o755)
-    folder = root / "ro"
-    folder.mkdir(mode=0o555)
-    folder.chmod(0o555)
-    prefix = []
-    if os.geteuid() == 0:
-        if shutil.which("setpriv") is None:
-            pytest.skip("running as root without setpriv: no folder is read-only for root")
-        prefix = ["setpriv", f"--reuid={NOBODY_UID}", f"--regid={NOBODY_UID}", "--clear-groups"]
-    yield folder, prefix
-    folder.chmod(0o755)
-    shutil.rmtree(root)
+def read_only_folder(tmp_path):
+    """A folder the CLI cannot write to, wherever the checkout lives: as root, a read-only tmpfs
+    mounted on it (root ignores modes); otherwise mode 555. Yields it and the error to expect."""
+    folder = tmp_path / "ro"
+    folder.mkdir()
+    if os.geteuid() != 0:
+        folder.chmod(0o555)
+        yield folder, "Permission denied"
+        folder.chmod(0o755)
+        return
+    mount = ["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(folder)]
+    if shutil.which("mount") is None or subprocess.run(mount, capture_output=True).returncode:
+        pytest.skip("root without a read-only mount (no mount privilege): nothing is unwritable")
+    try:
+        yield folder, "Read-only file system"
+    finally:
+        subprocess.run(["umount", str(folder)], check=True)
 
 
 @pytest.mark.parametrize("what", ["--log", "--summary"])
 def test_the_cli_reports_a_read_only_folder_in_one_line(read_only_folder, what):
-    folder, prefix = read_only_folder
+    folder, error = read_only_folder
     target = folder / ("x.log" if what == "--log" else "x.json")
-    command = [*prefix, *CLI, "run", "demo", "--duration", "0.2", what, str(target)]
+    command = [*CLI, "run", "demo", "--duration", "0.2", what, str(target)]
     result = subprocess.run(
         command, capture_output=True, text=True, timeout=SIGNAL_WAIT_S, cwd=folder.parent
     )
-    assert_one_clear_line(result, "Permission denied", str(target))
+    assert_one_clear_line(result, error, str(target))
     assert not target.exists()
 
 
