@@ -8,12 +8,18 @@ the bridge itself put on the wire are not sent back out, so nothing loops. Inter
 their own transmissions (python-can's udp_multicast always does, through multicast loopback)
 get echo suppression: a received frame identical to one the bridge sent and has not yet seen
 come back is taken as that echo and dropped.
+
+Paced in real time, the kernel runs a slice ahead of the wall clock; a frame for the external bus
+then waits in a sender thread until the wall reaches its end-of-frame instant
+(`RealtimePacer.wall_of`), so the outside sees frames at their own times, not per slice.
 """
 
 from __future__ import annotations
 
 import threading
-from collections import Counter
+import time
+from collections import Counter, deque
+from typing import Any
 
 import can
 
@@ -37,9 +43,11 @@ class WireBridge:
         *,
         node_name: str = "bridge",
         suppress_echo: bool | None = None,
+        world: Any = None,
     ) -> None:
         self.wire = wire
         self.external = external
+        self.world = world  # its pacer, once paced, times the frames sent out
         if suppress_echo is None:
             suppress_echo = type(external).__name__ in ECHOING_BUSES
         self.suppress_echo = suppress_echo
@@ -52,6 +60,9 @@ class WireBridge:
         self.rejected = 0
         self._stop = threading.Event()
         self._reader: threading.Thread | None = None
+        self._outbox: deque[tuple[float, can.Message]] = deque()
+        self._outbox_ready = threading.Condition()
+        self._sender: threading.Thread | None = None
 
     def start(self) -> None:
         if self._reader is not None:
@@ -61,6 +72,8 @@ class WireBridge:
             self.wire.add_tap(self._on_wire_event)
         self._reader = threading.Thread(target=self._read, name="canbench-bridge", daemon=True)
         self._reader.start()
+        self._sender = threading.Thread(target=self._send_due, name="canbench-out", daemon=True)
+        self._sender.start()
 
     def _on_wire_event(self, event: WireEvent) -> None:
         if event.kind is not WireEventKind.FRAME or event.sender == self.controller.name:
@@ -68,11 +81,36 @@ class WireBridge:
         if self.suppress_echo:
             with self._echo_lock:
                 self._echoes[_fingerprint(event.msg)] += 1
+        pacer = getattr(self.world, "pacer", None)
+        due = pacer.wall_of(event.end_ns) if pacer is not None and pacer.pacing else 0.0
+        with self._outbox_ready:
+            if not self._outbox and due <= time.perf_counter():
+                self._send(event.msg)  # due already (or not paced): now, in order
+                return
+            self._outbox.append((due, event.msg))
+            self._outbox_ready.notify()
+
+    def _send(self, msg: can.Message) -> None:
         try:
-            self.external.send(event.msg)
+            self.external.send(msg)
             self.to_external += 1
         except can.CanError:
             self.send_errors += 1  # the external side is gone or full: count, keep the bench up
+
+    def _send_due(self) -> None:
+        """Send each queued frame when the wall clock reaches its end of frame, in order."""
+        with self._outbox_ready:
+            while not self._stop.is_set() or self._outbox:
+                if not self._outbox:
+                    self._outbox_ready.wait(READ_TIMEOUT_S)
+                    continue
+                due, msg = self._outbox[0]
+                wait = due - time.perf_counter()
+                if wait > 0 and not self._stop.is_set():
+                    self._outbox_ready.wait(wait)
+                    continue
+                self._outbox.popleft()
+                self._send(msg)
 
     def _read(self) -> None:
         while not self._stop.is_set():
@@ -106,6 +144,11 @@ class WireBridge:
 
     def stop(self) -> None:
         self._stop.set()
+        if self._sender is not None:
+            with self._outbox_ready:
+                self._outbox_ready.notify()
+            self._sender.join()  # what is queued goes out first
+            self._sender = None
         if self._reader is not None:
             self._reader.join()
             self._reader = None

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import itertools
 import threading
+import time
 import weakref
 from collections import deque
 from collections.abc import Sequence
@@ -90,6 +91,8 @@ class CanbenchBus(BusABC):
         self.channel_info = f"canbench wire {self.channel} ({self.wire.bitrate_bps} bit/s)"
         self._can_protocol = CanProtocol.CAN_FD if fd else CanProtocol.CAN_20
         self._rx: deque[can.Message] = deque()
+        #: per frame in _rx: the wall instant of its end of frame while paced, else 0.0
+        self._due: deque[float] = deque()
         self._rx_limit = rx_queue_size
         self.rx_overruns = 0
         self._arrived = threading.Condition()
@@ -110,8 +113,8 @@ class CanbenchBus(BusABC):
         mostly on an empty queue) and a waiting frame return at once.
         """
         if not self._is_shutdown:
-            if self._rx:
-                return self._rx.popleft()
+            if self._rx and self._ready():
+                return self._pop()
             if timeout is not None and timeout <= 0:
                 return None
         msg, _ = self._recv_internal(timeout)
@@ -121,15 +124,29 @@ class CanbenchBus(BusABC):
         if self._rx_limit and len(self._rx) >= self._rx_limit:
             self.rx_overruns += 1  # SocketCAN drops on a full receive buffer and counts it
             return
+        pacer = self.world.pacer
+        # _due first: a reader on another thread that sees a frame in _rx finds its due time
+        self._due.append(pacer.wall_of(self.kernel.now_ns) if pacer and pacer.pacing else 0.0)
         self._rx.append(as_message(frame))  # each bus its own Message: its user may change it
         if self._waiters:
             with self._arrived:
                 self._arrived.notify_all()
 
+    def _ready(self) -> bool:
+        """The oldest frame may be read now: at once in virtual time (lockstep, or inside a
+        kernel event), and on the wall clock (paced, read from another thread) once the wall
+        has reached its end-of-frame instant: the pacer runs a slice ahead of the wall."""
+        due = self._due[0]
+        return not due or self.kernel.in_event or time.perf_counter() >= due
+
+    def _pop(self) -> can.Message:
+        self._due.popleft()
+        return self._rx.popleft()
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         self._check_open()
-        if self._rx:
-            return self._rx.popleft(), True
+        if self._rx and self._ready():
+            return self._pop(), True
         if timeout is not None and timeout <= 0:
             return None, True
         if self.kernel.in_event:
@@ -149,19 +166,28 @@ class CanbenchBus(BusABC):
             else:
                 end_ns = kernel.now_ns + round(timeout * NS_PER_S)
                 kernel.run_until_ns(end_ns, lambda: bool(self._rx))
-        return self._rx.popleft() if self._rx else None
+        return self._pop() if self._rx else None
 
     def _wait_wall(self, timeout: float | None) -> can.Message | None:
         """Real time: another thread paces the kernel; wait for the frame on the wall clock."""
         pacer = self.world.pacer
         wall_timeout = None if timeout is None or pacer is None else timeout / pacer.rate
+        deadline = None if wall_timeout is None else time.perf_counter() + wall_timeout
         with self._arrived:
             self._waiters += 1
             try:
-                self._arrived.wait_for(lambda: bool(self._rx), wall_timeout)
+                while not (self._rx and self._ready()):
+                    now = time.perf_counter()
+                    if deadline is not None and now >= deadline:
+                        break
+                    # wake at the oldest frame's end of frame, a new frame, or the deadline
+                    wait = self._due[0] - now if self._rx else None
+                    if deadline is not None:
+                        wait = deadline - now if wait is None else min(wait, deadline - now)
+                    self._arrived.wait(wait)
             finally:
                 self._waiters -= 1
-        return self._rx.popleft() if self._rx else None
+        return self._pop() if self._rx and self._ready() else None
 
     def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:
         self.controller.set_filters(acceptance_filters(filters))

@@ -4,6 +4,13 @@ At rate 1.0 one virtual second takes one wall second, so external tools (candump
 monitor, another process on a bridge) see traffic at its true pace. The pacer runs the kernel in
 small slices and sleeps between them; when the simulation cannot keep up, it records how late
 each slice was rather than silently slowing virtual time.
+
+A slice runs ahead of the wall clock (it is computed as fast as it goes, then the pacer waits),
+so what leaves the simulation for the outside world is released at frame granularity, not per
+slice: `wall_of(t_ns)` maps a virtual instant to the wall (`time.perf_counter()`) instant it
+stands for, and python-can readers (`CanbenchBus.recv` outside the kernel's events) and bridges
+hold each frame until the wall reaches its end-of-frame instant. The mapping is anchored after
+the first slice, so the boot (the first events build state, parse EDS files) is not lateness.
 """
 
 from __future__ import annotations
@@ -45,6 +52,17 @@ class RealtimePacer:
         self._thread: threading.Thread | None = None
         self._report: PacingReport | None = None
         self.on_slice: Callable[[], None] | None = None
+        self._anchor_ns = 0
+        self._anchor_wall = 0.0
+        #: True while `run_for` paces: `wall_of` is meaningful
+        self.pacing = False
+
+    def wall_of(self, time_ns: int) -> float:
+        """The `time.perf_counter()` instant virtual time `time_ns` stands for while pacing."""
+        return self._anchor_wall + (time_ns - self._anchor_ns) / NS_PER_S / self.rate
+
+    def _anchor(self, time_ns: int, wall: float) -> None:
+        self._anchor_ns, self._anchor_wall = time_ns, wall
 
     # -- blocking use -------------------------------------------------------------------------
     def run_for(self, seconds: float) -> PacingReport:
@@ -52,21 +70,27 @@ class RealtimePacer:
         start_ns = self.kernel.now_ns
         end_ns = start_ns + round(seconds * NS_PER_S)
         wall_start = time.perf_counter()
+        self._anchor(start_ns, wall_start)
+        self.pacing = True
         max_late = 0.0
         late = slices = 0
-        while not self._stop.is_set() and self.kernel.now_ns < end_ns:
-            target_ns = min(self.kernel.now_ns + self.slice_ns, end_ns)
-            self.kernel.run_until_ns(target_ns)
-            slices += 1
-            if self.on_slice is not None:
-                self.on_slice()
-            due_wall = wall_start + (target_ns - start_ns) / NS_PER_S / self.rate
-            lag = time.perf_counter() - due_wall
-            if lag > 0:
-                late += 1
-                max_late = max(max_late, lag)
-            else:
-                self._stop.wait(-lag)
+        try:
+            while not self._stop.is_set() and self.kernel.now_ns < end_ns:
+                target_ns = min(self.kernel.now_ns + self.slice_ns, end_ns)
+                self.kernel.run_until_ns(target_ns)
+                slices += 1
+                if slices == 1:  # the boot: the wall clock starts when it is done
+                    self._anchor(target_ns, time.perf_counter())
+                if self.on_slice is not None:
+                    self.on_slice()
+                lag = time.perf_counter() - self.wall_of(target_ns)
+                if lag <= 0:
+                    self._stop.wait(-lag)
+                elif slices > 1:
+                    late += 1
+                    max_late = max(max_late, lag)
+        finally:
+            self.pacing = False
         self._report = PacingReport(
             virtual_s=(self.kernel.now_ns - start_ns) / NS_PER_S,
             wall_s=time.perf_counter() - wall_start,

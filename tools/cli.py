@@ -268,7 +268,7 @@ def cmd_run(args: argparse.Namespace, out: TextIO) -> int:
         _check_bridge_available()
         realtime = realtime or BRIDGE_REALTIME_RATE
         interface, channel = args.bridge
-        attachments = (lambda scenario: start_bridge(scenario.primary_wire, interface, channel),)
+        attachments = (lambda s: start_bridge(s.primary_wire, interface, channel, s.world),)
     options = RunOptions(
         scenario=args.scenario,
         duration_s=args.duration,
@@ -403,13 +403,16 @@ def open_external_bus(interface: str, channel: str | None) -> can.BusABC:
         raise BridgeError(f"cannot open bus {where}: {reason}") from None
 
 
-def start_bridge(wire: Any, interface: str, channel: str | None) -> Callable[[], None]:
-    """Open the external bus, bridge it to `wire`; returns the closer (stop, then shut down)."""
+def start_bridge(
+    wire: Any, interface: str, channel: str | None, world: World | None = None
+) -> Callable[[], None]:
+    """Open the external bus, bridge it to `wire` (timed by `world`'s pacer); returns the closer
+    (stop, then shut down)."""
     from canbench.busdrivers.bridge import WireBridge
 
     external = open_external_bus(interface, channel)
     try:
-        bridge = WireBridge(wire, external)
+        bridge = WireBridge(wire, external, world=world)
         bridge.start()
     except Exception:
         external.shutdown()
@@ -529,7 +532,7 @@ def cmd_replay(args: argparse.Namespace, out: TextIO) -> int:
         wire, args.log, spacing="fast" if args.fast else "original", listen_only=args.listen_only
     )
     recorder = WireRecorder(wire, args.record) if args.record is not None else None
-    close_bridge = start_bridge(wire, *args.bridge) if args.bridge is not None else None
+    close_bridge = start_bridge(wire, *args.bridge, world) if args.bridge is not None else None
     rate = args.realtime or (BRIDGE_REALTIME_RATE if args.bridge is not None else None)
     wall_start = time.perf_counter()
     interrupted = None
