@@ -180,3 +180,20 @@ def test_a_demo_at_its_top_rate_counts_the_full_tx_queue_instead_of_raising():
     assert result["tx_queue_full"]["responder"] > 0
     assert result["echoes"] + result["tx_queue_full"]["responder"] <= result["sensor_frames"]
     assert summary["bus"]["peak_load"] > 0.99
+
+
+@pytest.mark.parametrize(
+    "setting",
+    [
+        {"rate_hz": 0.1},
+        {"bitrate_bps": 10_000},
+        {"bitrate_bps": 1_000_000, "rate_hz": 5000.0},
+        {"jitter_s": 0.0},
+        {"jitter_s": 0.01},
+    ],
+)
+def test_the_demo_echoes_every_sensor_frame_at_each_end_of_its_ranges(setting):
+    result = run_scenario(RunOptions("demo", duration_s=2.0, params=setting))["result"]
+    # the last sensor frame may still be on its way back when the run ends
+    assert result["sensor_frames"] - result["echoes"] in (0, 1)
+    assert result["tx_queue_full"] == {"sensor": 0, "responder": 0}

@@ -441,7 +441,7 @@ def cmd_list(args: argparse.Namespace, out: TextIO) -> int:
         )
         params = scenario.parameters
         width = max((len(p.name) for p in params), default=0)
-        defaults = [repr(p.default) for p in params]
+        defaults = ["unset" if p.default is None else repr(p.default) for p in params]
         dwidth = max((len(d) for d in defaults), default=0)
         for parameter, default in zip(params, defaults, strict=True):
             out.write(
