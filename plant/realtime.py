@@ -119,7 +119,10 @@ class RealtimePacer:
 
     @property
     def running(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
+        """Started in the background and not stopped. Past its duration the kernel stands
+        still, but the world stays in real time: a reader waits on the wall clock instead of
+        running virtual time itself (lockstep) until `stop()`."""
+        return self._thread is not None
 
     def stop(self) -> PacingReport | None:
         self._stop.set()

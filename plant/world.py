@@ -44,7 +44,7 @@ class World:
 
     @property
     def paced(self) -> bool:
-        """True while a real-time pacer drives the kernel from a background thread."""
+        """True from `start_realtime` (a pacer in a background thread) until `stop_realtime`."""
         return self.pacer is not None and self.pacer.running
 
     def start_realtime(self, rate: float = 1.0, duration_s: float = float("inf")) -> RealtimePacer:
