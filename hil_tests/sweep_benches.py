@@ -31,7 +31,7 @@ class TroubleScenario(DemoScenario):
     description = "the demo, with a fault of the sweep's own at at_s"
     parameters = DemoScenario.parameters + (
         Parameter("trouble", "none", "what goes wrong", choices=TROUBLES),
-        Parameter("at_s", 0.1, "virtual time it goes wrong", minimum=0.0),
+        Parameter("at_s", 0.1, "virtual time it goes wrong", minimum=0.0, maximum=60.0),
         Parameter("marker", "", "file that makes die-once a one-off"),
     )
 
