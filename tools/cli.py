@@ -47,7 +47,7 @@ from canbench.tools.log_stats import (
 from canbench.tools.planning.cli import PlanError, add_plan_command
 from canbench.tools.recorder import LogWriteError, WireRecorder
 from canbench.tools.replay import LogReadError, LogReplayer
-from canbench.tools.scenario import ScenarioError
+from canbench.tools.scenario import ScenarioError, check_duration, settings
 from canbench.tools.scenarios import load_scenario, scenario_names
 from canbench.tools.sweep.command import (
     SWEEP_ERRORS,
@@ -266,14 +266,16 @@ def cmd_run(args: argparse.Namespace, out: TextIO) -> int:
     _check_output(args.log, "log", log=True)
     _check_output(args.summary, "summary")
     _check_output(args.plot, "plot")
-    params = dict(args.params)
+    params = settings(args.params)
+    if args.duration is not None:
+        check_duration(args.duration)
     realtime = args.realtime
     attachments: tuple[Callable[[Any], Callable[[], None] | None], ...] = ()
     if args.bridge is not None:
         _check_bridge_available()
         realtime = realtime or BRIDGE_REALTIME_RATE
         interface, channel = args.bridge
-        attachments = (lambda scenario: start_bridge(scenario.primary_wire, interface, channel),)
+        attachments = (lambda s: start_bridge(s.primary_wire, interface, channel, s.world),)
     options = RunOptions(
         scenario=args.scenario,
         duration_s=args.duration,
@@ -408,13 +410,16 @@ def open_external_bus(interface: str, channel: str | None) -> can.BusABC:
         raise BridgeError(f"cannot open bus {where}: {reason}") from None
 
 
-def start_bridge(wire: Any, interface: str, channel: str | None) -> Callable[[], None]:
-    """Open the external bus, bridge it to `wire`; returns the closer (stop, then shut down)."""
+def start_bridge(
+    wire: Any, interface: str, channel: str | None, world: World | None = None
+) -> Callable[[], None]:
+    """Open the external bus, bridge it to `wire` (timed by `world`'s pacer); returns the closer
+    (stop, then shut down)."""
     from canbench.busdrivers.bridge import WireBridge
 
     external = open_external_bus(interface, channel)
     try:
-        bridge = WireBridge(wire, external)
+        bridge = WireBridge(wire, external, world=world)
         bridge.start()
     except Exception:
         external.shutdown()
@@ -443,7 +448,7 @@ def cmd_list(args: argparse.Namespace, out: TextIO) -> int:
         )
         params = scenario.parameters
         width = max((len(p.name) for p in params), default=0)
-        defaults = [repr(p.default) for p in params]
+        defaults = ["unset" if p.default is None else repr(p.default) for p in params]
         dwidth = max((len(d) for d in defaults), default=0)
         for parameter, default in zip(params, defaults, strict=True):
             out.write(
@@ -555,7 +560,7 @@ def cmd_replay(args: argparse.Namespace, out: TextIO) -> int:
         wire, args.log, spacing="fast" if args.fast else "original", listen_only=args.listen_only
     )
     recorder = WireRecorder(wire, args.record) if args.record is not None else None
-    close_bridge = start_bridge(wire, *args.bridge) if args.bridge is not None else None
+    close_bridge = start_bridge(wire, *args.bridge, world) if args.bridge is not None else None
     rate = args.realtime or (BRIDGE_REALTIME_RATE if args.bridge is not None else None)
     wall_start = time.perf_counter()
     interrupted = None

@@ -83,6 +83,10 @@ class Reason(IntEnum):
     SLIPPED = 12  # firm, then a roller turned or the width grew: the object moves
     DROPPED = 13  # firm, then the width shrank: nothing holds the fingers apart
     WIDTH_IMPLAUSIBLE = 14  # firm at a width no object can give (closed stop, full opening)
+    # interference (bus_guard.py); 20 on, clear of the grasp's own reasons
+    FOREIGN_FRAME = 20
+    FOREIGN_NMT = 21
+    DRIVE_NOT_OPERATIONAL = 22
 
 
 class Side(Enum):

@@ -53,6 +53,9 @@ from canbench.tools.scenario import Parameter, Scenario
 CHANNEL = "can0"
 BITRATE_BPS = 1_000_000  # bus contract
 HOST_FILTER_MASK = 0x7FC  # the host hears 0x6F0..0x6F3 only
+MALFORMED_KEYS = (GRIPPER_STATUS_ID, GRIPPER_TORQUES_ID)
+#: a status older than this many of its periods is stale: one may be lost or late (assumed)
+STATUS_STALE_PERIODS = 2.0
 GRASP_TYPE_NAMES = {0: None, 1: "squeezing", 2: "acquisitive", 3: "undetermined"}
 RECORD_PERIOD_S = 0.01  # bench recording of the plant's truth (plots, result)
 #: traces keep the last minute only, so a long soak run holds a bounded amount of memory
@@ -103,6 +106,9 @@ class HostNode:
         self.bus.controller.add_rx_handler(self._on_frame)
         self.sequence = 0
         self.status: dict[str, int] | None = None
+        self.status_s: float | None = None
+        #: frames on the supervisor's ids that did not decode (wrong length, undefined values)
+        self.malformed = {"GripperStatus": 0, "GripperTorques": 0}
         self.torques: dict[str, float] | None = None
         self.status_log: deque[tuple[float, dict[str, int]]] = deque(maxlen=TRACE_SAMPLES)
         self.torque_log: deque[tuple[float, float, float, float, float]] = deque(
@@ -113,35 +119,47 @@ class HostNode:
         self.firm_s: list[float] = []
         self.failed_s: float | None = None  # when the phase last became FAILED or LOST
         self.released = 0
+        self.tx_failures = 0
         self._pending = None
 
     def send(self, command: int, max_squeeze_mnm: int = 0) -> None:
         self.sequence = (self.sequence + 1) & 0xFF
         data = self.host.encode_command(command, self.sequence, max_squeeze_mnm)
-        self.bus.send(
-            can.Message(arbitration_id=GRIPPER_COMMAND_ID, data=data, is_extended_id=False)
-        )
-        if command == Command.GRASP:
+        if self.send_raw(data) and command == Command.GRASP:
             self.grasp_sent_s.append(self.kernel.now_s)
 
-    def send_raw(self, data: bytes) -> None:
-        self.bus.send(
-            can.Message(arbitration_id=GRIPPER_COMMAND_ID, data=data, is_extended_id=False)
-        )
+    def send_raw(self, data: bytes) -> bool:
+        """Queue a GripperCommand; a full TX queue is counted (python-can's CanError)."""
+        msg = can.Message(arbitration_id=GRIPPER_COMMAND_ID, data=data, is_extended_id=False)
+        try:
+            self.bus.send(msg)
+        except can.CanError:
+            self.tx_failures += 1
+            return False
+        return True
 
     def _on_frame(self, msg: can.Message) -> None:
+        """Frames from the wire are untrusted: a malformed one is counted, never raised."""
+        if msg.is_extended_id or msg.arbitration_id not in MALFORMED_KEYS:
+            return
         now = self.kernel.now_s
         if msg.arbitration_id == GRIPPER_TORQUES_ID:
-            t = self.host.decode_torques(bytes(msg.data))
+            t = self.host.checked_torques(msg)
+            if t is None:
+                self.malformed["GripperTorques"] += 1
+                return
             self.torques = t
             self.torque_log.append(
                 (now, t["SqueezeTorque"], t["LeftTorque"], t["RightTorque"], t["OpeningWidth"])
             )
             return
-        if msg.arbitration_id != GRIPPER_STATUS_ID:
+        status = self.host.checked_status(msg)
+        if status is None:
+            self.malformed["GripperStatus"] += 1
             return
         previous = self.status
-        status = self.status = self.host.decode_status(bytes(msg.data))
+        self.status = status
+        self.status_s = now
         if previous is None or previous != status:
             self.status_log.append((now, status))
         phase = Phase(status["Phase"])
@@ -184,17 +202,35 @@ class GripperScenario(Scenario):
     parameters = (
         Parameter("object", "sphere", "object to grasp", choices=tuple(OBJECTS)),
         Parameter("pose", "inside", "named start pose", choices=POSES),
-        Parameter("x_mm", float("nan"), "start x of the object centre (overrides the pose)"),
-        Parameter("y_mm", float("nan"), "start y of the object centre (palm at 0)"),
-        Parameter("angle_deg", float("nan"), "start angle of the object"),
+        Parameter(
+            "x_mm", None, "start x of the object centre (overrides the pose; unset: the pose's)",
+            minimum=-20.0, maximum=20.0, kind=float,
+        ),
+        Parameter(
+            "y_mm", None, "start y of the object centre, palm at 0 (unset: the pose's)",
+            minimum=30.0, maximum=90.0, kind=float,
+        ),
+        Parameter(
+            "angle_deg", None, "start angle of the object (unset: the object's own)",
+            minimum=-180.0, maximum=180.0, kind=float,
+        ),
         Parameter("mass_kg", 0.03, "object mass", minimum=0.001, maximum=1.0),
-        Parameter("friction", 0.8, "object friction against the rollers", minimum=0.0),
+        Parameter(
+            "friction", 0.8, "object friction against the rollers (0: nothing draws it in)",
+            minimum=0.1, maximum=2.0,
+        ),
         Parameter("noise", True, "sensor noise (pot, current sensors)"),
-        Parameter("plant_rate_hz", 2000.0, "plant stepping rate", minimum=100.0, maximum=20000.0),
-        Parameter("sync_hz", 200.0, "CANopen SYNC rate", minimum=10.0, maximum=1000.0),
-        Parameter("cycle_period_s", 0.0, "> 0: hold this long, release, grasp again (soak)"),
-        Parameter("hold_s", 0.3, "time held firm before the run counts as finished", minimum=0),
-    )
+        Parameter("plant_rate_hz", 2000.0, "plant stepping rate", minimum=1000.0, maximum=4000.0),
+        Parameter("sync_hz", 200.0, "CANopen SYNC rate", minimum=50.0, maximum=500.0),
+        Parameter(
+            "cycle_period_s", 0.0, "> 0: hold this long, release, grasp again (soak)",
+            minimum=0.0, maximum=60.0,
+        ),
+        Parameter(
+            "hold_s", 0.3, "time held firm before the run counts as finished",
+            minimum=0.0, maximum=60.0,
+        ),
+    )  # fmt: skip
     default_duration_s = 5.0
 
     def __init__(self, world, params) -> None:
@@ -274,11 +310,11 @@ class GripperScenario(Scenario):
         p = self.params
         choice = OBJECTS[p["object"]]
         x, y = choice.inside_m if p["pose"] == "inside" else choice.outside_m
-        if not math.isnan(p["x_mm"]):
+        if p["x_mm"] is not None:
             x = p["x_mm"] * 1e-3
-        if not math.isnan(p["y_mm"]):
+        if p["y_mm"] is not None:
             y = p["y_mm"] * 1e-3
-        angle = choice.angle_rad if math.isnan(p["angle_deg"]) else math.radians(p["angle_deg"])
+        angle = choice.angle_rad if p["angle_deg"] is None else math.radians(p["angle_deg"])
         return ObjectSpec(
             choice.shape,
             size_m=choice.size_m,
@@ -365,6 +401,9 @@ class GripperScenario(Scenario):
         if self._closed_result is not None:
             return self._closed_result
         status = self.host.status or {}
+        age_s = None if self.host.status_s is None else self.kernel.now_s - self.host.status_s
+        stale_after_s = STATUS_STALE_PERIODS * self.supervisor_config.bus.status_period_s
+        stale = age_s is not None and age_s > stale_after_s
         pose = self.plant.mechanics.object_pose()
         contacts = self.plant.mechanics.contact_flags()
         touching = contacts.left_upper or contacts.left_lower
@@ -402,7 +441,10 @@ class GripperScenario(Scenario):
             "opening_width_mm": round(self.plant.mechanics.opening_width_m() * 1e3, 2),
             "peak_squeeze_torque_nm": round(self.peak_squeeze_nm, 4),
             "dropped": self.dropped,
-            "phase": _name(Phase, status.get("Phase")),
+            "phase": "STALE" if stale else _name(Phase, status.get("Phase")),
+            "last_phase": _name(Phase, status.get("Phase")),
+            "status_age_s": None if age_s is None else round(age_s, 4),
+            "malformed_host_frames": dict(self.host.malformed),
             "reason": _name(Reason, status.get("Reason")),
             "fault_node": status.get("FaultNode", 0),
             "iterations": status.get("Iterations", 0),
