@@ -72,7 +72,8 @@ def start_long_run(tmp_path, ext):
         [*CLI, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path
     )
     deadline = time.monotonic() + SIGNAL_WAIT_S
-    while not (log.exists() and log.stat().st_size > 64 * 1024):  # written past its buffers
+    # the log is written beside its path and renamed onto it at the end (tools/output_files.py)
+    while not any(p.stat().st_size > 64 * 1024 for p in tmp_path.glob(f".{log.name}.partial*")):
         assert process.poll() is None, process.stderr.read().decode()
         assert time.monotonic() < deadline, "the run never started writing its log"
         time.sleep(0.05)

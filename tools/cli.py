@@ -44,6 +44,8 @@ from canbench.tools.log_stats import (
     log_stats,
     parse_pair,
 )
+from canbench.tools.output_files import atomic_output
+from canbench.tools.output_paths import OutputPathError, check_outputs
 from canbench.tools.recorder import LogWriteError, WireRecorder
 from canbench.tools.replay import LogReadError, LogReplayer
 from canbench.tools.scenario import ScenarioError
@@ -83,6 +85,7 @@ USER_ERRORS = (
     LogStatsError,
     DbcError,
     *SWEEP_ERRORS,
+    OutputPathError,
 )
 
 
@@ -246,9 +249,6 @@ def cmd_run(args: argparse.Namespace, out: TextIO) -> int:
 
     load_scenario(args.scenario)  # unknown names fail before anything opens
     apply_from_sweep(args)
-    _check_output(args.log, "log", log=True)
-    _check_output(args.summary, "summary")
-    _check_output(args.plot, "plot")
     params = dict(args.params)
     realtime = args.realtime
     attachments: tuple[Callable[[Any], Callable[[], None] | None], ...] = ()
@@ -278,21 +278,6 @@ def cmd_run(args: argparse.Namespace, out: TextIO) -> int:
             progress.finish()
     out.write(format_summary(summary) + "\n")
     return SIGNAL_EXIT_CODES.get(summary.get("signal") or "", EXIT_OK)
-
-
-def _check_output(path: Path | None, what: str, *, log: bool = False) -> None:
-    """Fail before a run, not after it, on an output that cannot be written."""
-    if path is None:
-        return
-    folder = path.resolve().parent
-    if not folder.is_dir():
-        raise CliError(f"cannot write {what} {path}: no folder {folder}")
-    if log:
-        from can.io.logger import MESSAGE_WRITERS
-
-        if path.suffix.lower() not in MESSAGE_WRITERS:
-            formats = ", ".join(sorted(MESSAGE_WRITERS))
-            raise CliError(f"cannot log to {path}: unknown log format (use one of {formats})")
 
 
 class ProgressLine:
@@ -481,6 +466,7 @@ def _dbc_bitrate(dbc: Path | None) -> int | None:
 
 
 def cmd_stats(args: argparse.Namespace, out: TextIO) -> int:
+    check_outputs({"plot": args.plot}, inputs={"log": args.log})
     bitrate = args.bitrate or _dbc_bitrate(args.dbc) or DEFAULT_BITRATE_BPS
     stats = log_stats(args.log, bitrate_bps=bitrate, window_s=args.window, pairs=args.pairs)
     names = _names(args.dbc)
@@ -489,7 +475,8 @@ def cmd_stats(args: argparse.Namespace, out: TextIO) -> int:
         from canbench.tools.plots.bus_load import plot_bus_load
 
         try:
-            plot_bus_load(stats, args.plot, names=names)
+            with atomic_output(args.plot) as partial:
+                plot_bus_load(stats, partial, names=names)
         except (OSError, ValueError) as exc:
             raise CliError(f"cannot write plot {args.plot}: {exc}") from None
         out.write(f"plot          {args.plot}\n")
@@ -498,27 +485,31 @@ def cmd_stats(args: argparse.Namespace, out: TextIO) -> int:
 
 # -- replay ------------------------------------------------------------------------------------
 def cmd_replay(args: argparse.Namespace, out: TextIO) -> int:
+    from canbench.tools.runner import stop_on_signals
+
     if not args.log.is_file():
         raise LogReadError(f"no log file at {args.log}")
+    check_outputs({"log": args.record}, inputs={"log": args.log})
     if args.bridge is not None:
         _check_bridge_available()
     world = World()
     wire = world.wire(args.channel, args.bitrate)
-    replayer = LogReplayer(wire, args.log, spacing="fast" if args.fast else "original")
-    recorder = WireRecorder(wire, args.record) if args.record is not None else None
-    close_bridge = start_bridge(wire, *args.bridge) if args.bridge is not None else None
     rate = args.realtime or (BRIDGE_REALTIME_RATE if args.bridge is not None else None)
-    wall_start = time.perf_counter()
-    interrupted = None
-    try:
-        report = replayer.start()
-        interrupted = _replay(world, replayer, report, rate)
-    finally:
-        if close_bridge is not None:
-            close_bridge()
-        if recorder is not None:
-            recorder.close()
-    wall_s = time.perf_counter() - wall_start
+    with stop_on_signals(world) as received:  # until the re-recorded log is on disk
+        replayer = LogReplayer(wire, args.log, spacing="fast" if args.fast else "original")
+        recorder = WireRecorder(wire, args.record) if args.record is not None else None
+        close_bridge = start_bridge(wire, *args.bridge) if args.bridge is not None else None
+        wall_start = time.perf_counter()
+        try:
+            report = replayer.start()
+            _replay(world, replayer, report, rate, received)
+        finally:
+            if close_bridge is not None:
+                close_bridge()
+            if recorder is not None:
+                recorder.close()
+        wall_s = time.perf_counter() - wall_start
+    interrupted = received.get("signal")
     rows = [
         ("replayed", f"{report.frames_queued} frames ({wire.frames} on the wire)"),
         ("error frames", f"{report.error_frames_skipped} in the log, not sent"),
@@ -533,35 +524,24 @@ def cmd_replay(args: argparse.Namespace, out: TextIO) -> int:
     return SIGNAL_EXIT_CODES.get(interrupted or "", EXIT_OK)
 
 
-def _replay(world: World, replayer: LogReplayer, report: Any, rate: float | None) -> str | None:
-    """Run until every frame of the log has left the wire, or a signal; returns its name."""
+def _replay(
+    world: World, replayer: LogReplayer, report: Any, rate: float | None, received: dict[str, str]
+) -> None:
+    """Run until every frame of the log has left the wire, or a signal arrives."""
     kernel = world.kernel
-    received: dict[str, str] = {}
 
     def done() -> bool:
         # the last frame leaves its mailbox at its end of frame
         return bool(received) or (report.finished and not replayer.controller.pending)
 
-    def on_signal(signum: int, _frame: object) -> None:
-        received["signal"] = signal.Signals(signum).name
-        kernel.request_stop()
-        if world.pacer is not None:
-            world.pacer.stop()
-
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        if rate is not None:
-            pacer = world.pacer = RealtimePacer(kernel, rate, slice_s=REPLAY_SLICE_S / 10)
-            pacer.on_slice = lambda: pacer.stop() if done() else None
-            pacer.run_for(1e9)
-        else:
-            slice_ns = round(REPLAY_SLICE_S * NS_PER_S)
-            while not done() and kernel.next_event_ns() is not None:
-                kernel.run_until_ns(max(kernel.now_ns, kernel.next_event_ns()) + slice_ns, done)
-    finally:
-        for signum, handler in previous.items():
-            signal.signal(signum, handler)
-    return received.get("signal")
+    if rate is not None:
+        pacer = world.pacer = RealtimePacer(kernel, rate, slice_s=REPLAY_SLICE_S / 10)
+        pacer.on_slice = lambda: pacer.stop() if done() else None
+        pacer.run_for(1e9)
+    else:
+        slice_ns = round(REPLAY_SLICE_S * NS_PER_S)
+        while not done() and kernel.next_event_ns() is not None:
+            kernel.run_until_ns(max(kernel.now_ns, kernel.next_event_ns()) + slice_ns, done)
 
 
 # -- entry point -------------------------------------------------------------------------------

@@ -1,20 +1,30 @@
 """Record every frame on a wire, with virtual timestamps, through python-can's log writers.
 
 The file type follows the extension, as `can.Logger` decides it: `.log` (candump -l), `.asc`
-(Vector ASCII), `.blf` (Vector binary) and the other formats python-can writes. Frames are
-written synchronously from the wire tap, so the file holds exactly the frames the wire carried;
-`close()` flushes and is safe to call twice (it runs on Ctrl-C and SIGTERM too).
+(Vector ASCII), `.blf` (Vector binary) and the other formats python-can writes; `.db` goes
+through `SqliteLogWriter`, which keeps every frame. Frames are written synchronously from the
+wire tap, so the file holds exactly the frames the wire carried. The log is written to a
+partial file and renamed onto its path by `close()` (see `output_files`), so the path holds a
+complete log or its previous content, never half of one; `close()` is safe to call twice (it
+runs on Ctrl-C and SIGTERM too).
 """
 
 from __future__ import annotations
 
 import errno
-from datetime import datetime
+import gzip
+import io
+from datetime import UTC, datetime
 from pathlib import Path
+from typing import TextIO
 
 import can
+from can.io.logger import MESSAGE_WRITERS
 
 from canbench.plant.can.wire import CanWire, WireEvent, WireEventKind
+from canbench.tools.output_files import OutputFile
+from canbench.tools.output_paths import GZIP_FORMATS
+from canbench.tools.sqlite_log import SqliteLogWriter
 
 #: Virtual time zero is written as this Unix time, so logs are byte-identical between runs and
 #: still carry plausible absolute stamps (2026-01-01T00:00:00Z) for tools that expect them.
@@ -42,14 +52,15 @@ class WireRecorder:
         self.include_errors = include_errors
         self.frames_written = 0
         self.error_frames_written = 0
+        self._output = OutputFile(self.path)
         try:
-            self._writer = can.Logger(self.path)
-        except ValueError as exc:
+            self._writer = _open_writer(self._output.write_path, epoch_s)
+        except (ValueError, NotImplementedError) as exc:
+            self._output.discard()
             raise LogWriteError(errno.EINVAL, f"cannot log to {self.path}: {exc}") from exc
         except OSError as exc:
+            self._output.discard()
             raise LogWriteError(exc.errno, f"cannot open log {self.path}: {exc.strerror}") from exc
-        if isinstance(self._writer, can.ASCWriter):
-            _date_asc_header(self._writer, epoch_s)
         self._open = True
         wire.add_tap(self.on_event)
 
@@ -79,8 +90,17 @@ class WireRecorder:
         try:
             self._writer.stop()
         except OSError as exc:
+            self._output.discard()
             if flush:
                 raise LogWriteError(exc.errno, f"closing log {self.path}: {exc.strerror}") from exc
+            return
+        if not flush:  # a write failed: the target keeps what it had, the error says why
+            self._output.discard()
+            return
+        try:
+            self._output.commit()
+        except OSError as exc:
+            raise LogWriteError(exc.errno, f"closing log {self.path}: {exc.strerror}") from exc
 
     def __enter__(self) -> WireRecorder:
         return self
@@ -89,10 +109,42 @@ class WireRecorder:
         self.close()
 
 
-def _date_asc_header(writer: can.ASCWriter, epoch_s: float) -> None:
-    """python-can dates an ASC header with the wall clock: write it again dated with the virtual
-    epoch, so a seed's logs are byte-identical (nothing else is in the file yet)."""
-    date = writer._format_header_datetime(datetime.fromtimestamp(epoch_s))
-    writer.file.seek(0)
-    writer.file.truncate()
-    writer.file.write(f"date {date}\nbase hex  timestamps absolute\ninternal events logged\n")
+def _open_writer(path: Path, epoch_s: float) -> can.io.generic.MessageWriter:
+    suffixes = [suffix.lower() for suffix in path.suffixes[-2:]]
+    compressed = suffixes[-1:] == [".gz"]
+    kind = suffixes[0] if compressed and len(suffixes) == 2 else path.suffix.lower()
+    if kind == ".db" and not compressed:
+        return SqliteLogWriter(path)
+    if not compressed:
+        return EpochAscWriter(path, epoch_s=epoch_s) if kind == ".asc" else can.Logger(path)
+    if kind not in GZIP_FORMATS:
+        raise ValueError(f"gzip works on {', '.join(GZIP_FORMATS)} logs only")
+    file = _gzip_text(path)
+    if kind == ".asc":
+        return EpochAscWriter(file, epoch_s=epoch_s)
+    return MESSAGE_WRITERS[kind](file=file)
+
+
+def _gzip_text(path: Path) -> TextIO:
+    """A text stream gzipped into `path` with no name and no date in the gzip header (which
+    `gzip.open` fills with the file's name and the wall clock): same run, same bytes."""
+    raw = open(path, "wb")  # noqa: SIM115 - closed with the stream, below
+    packed = gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0)
+    packed.myfileobj = raw  # GzipFile closes a file it opened itself: make it own this one
+    return io.TextIOWrapper(packed, encoding="utf-8", newline="")
+
+
+class EpochAscWriter(can.ASCWriter):
+    """python-can dates an ASC header with the wall clock and its trigger block with the first
+    frame, both in local time. This writer dates both with the virtual epoch in UTC, so a seed's
+    logs are byte-identical in every time zone, and starts the trigger block at virtual time
+    zero, so ASC timestamps count from it as the other formats' do. (The format has no time
+    zone field: a reader taking the dates as local time shifts them by its UTC offset.)"""
+
+    def __init__(self, file: str | Path | TextIO, *, epoch_s: float) -> None:
+        self._epoch_date = datetime.fromtimestamp(epoch_s, UTC)
+        super().__init__(file)
+        self.log_event("Start of measurement", epoch_s)  # opens the trigger block at the epoch
+
+    def _format_header_datetime(self, dt: datetime) -> str:
+        return super()._format_header_datetime(self._epoch_date)

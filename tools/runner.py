@@ -2,7 +2,10 @@
 
 The run goes in slices of virtual time so that a progress line, an early finish and a stop
 request (SIGINT, SIGTERM) are noticed promptly; whatever ends the run, the log is closed and the
-summary written, with `"interrupted": true` when a signal ended it.
+summary written, with `"interrupted": true` when a signal ended it. The signal handlers stay
+installed until the last output is on disk: a second signal during shutdown is noted, not
+obeyed, so it cannot cut the log or the summary short. Outputs are checked before the world is
+built and written whole or not at all (`output_paths`, `output_files`).
 """
 
 from __future__ import annotations
@@ -22,7 +25,9 @@ from canbench.plant.kernel import NS_PER_S
 from canbench.plant.realtime import RealtimePacer
 from canbench.plant.world import World
 from canbench.tools.build_info import core_build
-from canbench.tools.fault_spec import apply_faults, parse_faults
+from canbench.tools.fault_spec import FaultSpec, apply_faults, parse_faults
+from canbench.tools.output_files import atomic_output
+from canbench.tools.output_paths import check_outputs
 from canbench.tools.recorder import WireRecorder
 from canbench.tools.scenario import Scenario, ScenarioError
 from canbench.tools.scenarios import load_scenario
@@ -55,11 +60,12 @@ ProgressCallback = Callable[[float, float, float], None]  # sim_s, duration_s, w
 
 @contextmanager
 def stop_on_signals(world: World) -> Iterator[dict[str, str]]:
-    """SIGINT and SIGTERM ask the kernel to stop after its current event."""
+    """SIGINT and SIGTERM ask the kernel to stop after its current event; the first signal
+    names the stop (`received["signal"]`), later ones change nothing."""
     received: dict[str, str] = {}
 
     def handler(signum: int, _frame: object) -> None:
-        received["signal"] = signal.Signals(signum).name
+        received.setdefault("signal", signal.Signals(signum).name)
         world.kernel.request_stop()
         if world.pacer is not None:
             world.pacer.stop()
@@ -81,37 +87,60 @@ def run_scenario(options: RunOptions, progress: ProgressCallback | None = None) 
     if options.realtime_rate is not None and not options.realtime_rate > 0:
         raise ScenarioError(f"real-time rate must be positive, got {options.realtime_rate}")
     faults = parse_faults(options.faults)  # a bad spec fails before anything is built
+    check_outputs(output_roles(options))  # OutputPathError before any simulated time
     world = World(seed=options.seed)
-    with use_world(world):
-        with ExitStack() as cleanup:  # closes in reverse order, whatever ends the run
-            scenario = scenario_class(world, options.params)
-            cleanup.callback(scenario.close)
-            injector = apply_faults(scenario, faults)
-            for attach in options.attachments:
-                if (close := attach(scenario)) is not None:
-                    cleanup.callback(close)
-            stats = BusStatistics.attach(scenario.primary_wire)
-            recorder = None
-            if options.log_path:
-                recorder = WireRecorder(scenario.primary_wire, options.log_path)
-                cleanup.callback(recorder.close)  # a full disk shows here at the latest
-            wall_start = time.perf_counter()
-            signals = stop_on_signals(world) if options.handle_signals else nullcontext({})
-            with signals as received:
-                try:
-                    _advance(world, scenario, duration_s, options, progress, wall_start, received)
-                finally:
-                    wall_s = time.perf_counter() - wall_start
-            # the scenario reports while its nodes still run; closing comes after
-            summary = _summary(scenario, world, stats, recorder, wall_s, received)
-            summary["faults"] = injector.summary()
-        if recorder is not None:
-            summary["bus"]["logged_frames"] = recorder.frames_written  # final, after the flush
+    signals = stop_on_signals(world) if options.handle_signals else nullcontext({})
+    with use_world(world), signals as received:
+        run = _run(world, scenario_class, options, duration_s, faults, progress, received)
+        summary, scenario = run
         if options.plot_path is not None:
-            scenario.plot(options.plot_path)
+            with atomic_output(options.plot_path) as partial:
+                scenario.plot(partial)
+        summary["signal"] = received.get("signal")  # also one that came during shutdown
+        summary["interrupted"] = bool(received)
         if options.summary_path is not None:
             write_summary(options.summary_path, summary)
     return summary
+
+
+def output_roles(options: RunOptions) -> dict[str, Path | None]:
+    """The run's output files by role, as `check_outputs` takes them."""
+    return {"log": options.log_path, "summary": options.summary_path, "plot": options.plot_path}
+
+
+def _run(
+    world: World,
+    scenario_class: type[Scenario],
+    options: RunOptions,
+    duration_s: float,
+    faults: tuple[FaultSpec, ...],
+    progress: ProgressCallback | None,
+    received: dict[str, str],
+) -> tuple[dict[str, Any], Scenario]:
+    """Assemble, run, summarise and close; the log is complete on disk when this returns."""
+    with ExitStack() as cleanup:  # closes in reverse order, whatever ends the run
+        scenario = scenario_class(world, options.params)
+        cleanup.callback(scenario.close)
+        injector = apply_faults(scenario, faults)
+        for attach in options.attachments:
+            if (close := attach(scenario)) is not None:
+                cleanup.callback(close)
+        stats = BusStatistics.attach(scenario.primary_wire)
+        recorder = None
+        if options.log_path:
+            recorder = WireRecorder(scenario.primary_wire, options.log_path)
+            cleanup.callback(recorder.close)  # a full disk shows here at the latest
+        wall_start = time.perf_counter()
+        try:
+            _advance(world, scenario, duration_s, options, progress, wall_start, received)
+        finally:
+            wall_s = time.perf_counter() - wall_start
+        # the scenario reports while its nodes still run; closing comes after
+        summary = _summary(scenario, world, stats, recorder, wall_s, received)
+        summary["faults"] = injector.summary()
+    if recorder is not None:
+        summary["bus"]["logged_frames"] = recorder.frames_written  # final, after the flush
+    return summary, scenario
 
 
 def _advance(
@@ -131,6 +160,8 @@ def _advance(
             progress(kernel.now_s, duration_s, time.perf_counter() - wall_start)
         return options.stop_when_finished and scenario.finished()
 
+    if received:  # a signal during assembly: nothing to run
+        return
     if options.realtime_rate is not None:
         pacer = world.pacer = RealtimePacer(kernel, options.realtime_rate, slice_s=SLICE_S / 10)
 
@@ -193,7 +224,9 @@ def _pacing(world: World) -> dict[str, Any] | None:
 
 
 def write_summary(path: Path, summary: Mapping[str, Any]) -> None:
+    """The summary as JSON, whole or not at all (written beside `path`, then renamed)."""
     try:
-        Path(path).write_text(json.dumps(summary, indent=2, sort_keys=False) + "\n")
+        with atomic_output(path) as partial:
+            partial.write_text(json.dumps(summary, indent=2, sort_keys=False) + "\n")
     except OSError as exc:
         raise OSError(exc.errno, f"cannot write summary {path}: {exc.strerror}") from exc
