@@ -61,11 +61,13 @@ class WireRecorder:
         except OSError as exc:
             self._output.discard()
             raise LogWriteError(exc.errno, f"cannot open log {self.path}: {exc.strerror}") from exc
+        # python-can's TRC writer has no error frames (it warns once per frame): leave them out
+        self._errors = include_errors and not isinstance(self._writer, can.TRCWriter)
         self._open = True
         wire.add_tap(self.on_event)
 
     def on_event(self, event: WireEvent) -> None:
-        if event.kind is WireEventKind.ERROR and not self.include_errors:
+        if event.kind is WireEventKind.ERROR and not self._errors:
             return
         msg = event.msg
         virtual_s = msg.timestamp  # taps share the event: restore the stamp after writing
