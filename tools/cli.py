@@ -36,6 +36,7 @@ from canbench.plant.kernel import NS_PER_S
 from canbench.plant.realtime import RealtimePacer
 from canbench.plant.world import World
 from canbench.tools.decode import DbcError, load_dbc, shipped_dbc_path
+from canbench.tools.log_reader import ReadReport
 from canbench.tools.log_stats import (
     DEFAULT_BITRATE_BPS,
     DEFAULT_WINDOW_S,
@@ -447,11 +448,19 @@ def cmd_decode(args: argparse.Namespace, out: TextIO) -> int:
     from canbench.tools.decode import decode_log
 
     t0: float | None = 0.0 if args.absolute else None
-    for frame in decode_log(args.log, args.dbc):
+    report = ReadReport(args.log)
+    for frame in decode_log(args.log, args.dbc, report):
         if t0 is None:
             t0 = frame.timestamp_s
         out.write(frame.format(t0) + "\n")
+    _warn(report)
     return EXIT_OK
+
+
+def _warn(report: ReadReport) -> None:
+    """What a reader skipped or where a file stopped, one `canbench: warning:` line each."""
+    for line in report.warnings():
+        sys.stderr.write(f"canbench: warning: {line}\n")
 
 
 def _names(dbc: Path | None) -> dict[tuple[int, bool], str]:
@@ -468,9 +477,15 @@ def _dbc_bitrate(dbc: Path | None) -> int | None:
 def cmd_stats(args: argparse.Namespace, out: TextIO) -> int:
     check_outputs({"plot": args.plot}, inputs={"log": args.log})
     bitrate = args.bitrate or _dbc_bitrate(args.dbc) or DEFAULT_BITRATE_BPS
-    stats = log_stats(args.log, bitrate_bps=bitrate, window_s=args.window, pairs=args.pairs)
+    report = ReadReport(args.log)
+    stats = log_stats(
+        args.log, bitrate_bps=bitrate, window_s=args.window, pairs=args.pairs, report=report
+    )
     names = _names(args.dbc)
     out.write(format_stats(stats, names) + "\n")
+    if report.malformed:
+        out.write(f"malformed     {report.malformed} records skipped\n")
+    _warn(report)
     if args.plot is not None:
         from canbench.tools.plots.bus_load import plot_bus_load
 
@@ -516,11 +531,14 @@ def cmd_replay(args: argparse.Namespace, out: TextIO) -> int:
         ("sim time", f"{world.kernel.now_s:.6f} s"),
         ("wall time", f"{wall_s:.3f} s"),
     ]
+    if replayer.read_report.malformed:
+        rows.append(("malformed", f"{replayer.read_report.malformed} records skipped"))
     if recorder is not None:
         rows.append(("log", f"{recorder.path} ({recorder.frames_written} frames)"))
     if interrupted:
         rows.append(("interrupted", f"by {interrupted}"))
     out.write("\n".join(f"{k:<12}  {v}" for k, v in rows) + "\n")
+    _warn(replayer.read_report)
     return SIGNAL_EXIT_CODES.get(interrupted or "", EXIT_OK)
 
 

@@ -18,7 +18,7 @@ import can
 import cantools
 from cantools.database import Database, Message
 
-from canbench.tools.replay import read_log
+from canbench.tools.log_reader import ReadReport, read_log
 
 DBC_PACKAGE = "canbench.firmware"
 DBC_NAME = "canbench.dbc"
@@ -149,7 +149,10 @@ def decode_messages(db: Database, messages: Iterable[can.Message]) -> Iterator[D
         yield decode_frame(db, msg)
 
 
-def decode_log(path: str | Path, dbc: str | Path | None = None) -> Iterator[DecodedFrame]:
-    """Every frame of a log (any python-can format), decoded; raises LogReadError/DbcError."""
+def decode_log(
+    path: str | Path, dbc: str | Path | None = None, report: ReadReport | None = None
+) -> Iterator[DecodedFrame]:
+    """Every well-formed frame of a log (any python-can format), decoded; what the reader
+    skipped goes into `report`. Raises LogReadError/DbcError."""
     db = load_dbc(dbc)
-    yield from decode_messages(db, read_log(path))
+    yield from decode_messages(db, read_log(path, report))

@@ -21,7 +21,7 @@ from pathlib import Path
 import can
 
 from canbench.plant.can.bitstream import ERROR_FRAME_BITS, FrameError, frame_bits
-from canbench.tools.replay import read_log
+from canbench.tools.log_reader import ReadReport, read_log
 
 DEFAULT_BITRATE_BPS = 500_000
 DEFAULT_WINDOW_S = 0.1
@@ -32,6 +32,8 @@ NODE_ID_MAX = 127
 MIN_PEAK_BIN_COVERAGE = 0.5
 #: candump logs stamp to 1 us, and float Unix stamps resolve ~0.2 us
 TIMESTAMP_RESOLUTION_S = 1e-6
+#: bus-load bins at most: a window so short that a log needs more is refused, not allocated
+MAX_LOAD_BINS = 100_000
 
 
 class LogStatsError(ValueError):
@@ -176,7 +178,15 @@ def compute_stats(
     stats.start_s = min(msg.timestamp - bits / bitrate_bps for msg, bits in spans)
     stats.end_s = max(msg.timestamp for msg in frames)
     # a bin under TIMESTAMP_RESOLUTION_S past the last full one is rounding of the stamps, not time
+    if not math.isfinite(stats.duration_s / window_s):
+        raise LogStatsError(f"the log's timestamps span {stats.duration_s:g} s: no bus load")
     bin_count = max(1, math.ceil((stats.duration_s - TIMESTAMP_RESOLUTION_S) / window_s))
+    if bin_count > MAX_LOAD_BINS:
+        shortest = stats.duration_s / MAX_LOAD_BINS
+        raise LogStatsError(
+            f"a {window_s:g} s window cuts this {stats.duration_s:g} s log into {bin_count}"
+            f" bins, more than {MAX_LOAD_BINS}: use --window {shortest:.3g} or longer"
+        )
     stats.busy_bins_s = [0.0] * bin_count
     for msg, bits in spans:
         _add_frame(stats, msg, bits, bin_count)
@@ -270,9 +280,12 @@ def log_stats(
     bitrate_bps: int = DEFAULT_BITRATE_BPS,
     window_s: float = DEFAULT_WINDOW_S,
     pairs: Sequence[tuple[int, int]] = (),
+    report: ReadReport | None = None,
 ) -> LogStats:
-    """Statistics of the log at `path`; raises LogReadError for an unreadable file."""
-    return compute_stats(read_log(path), bitrate_bps=bitrate_bps, window_s=window_s, pairs=pairs)
+    """Statistics of the log at `path`; raises LogReadError for an unreadable file, and puts
+    what the reader skipped into `report`."""
+    frames = read_log(path, report)
+    return compute_stats(frames, bitrate_bps=bitrate_bps, window_s=window_s, pairs=pairs)
 
 
 def _id_text(can_id: int, extended: bool) -> str:

@@ -9,7 +9,6 @@ counted but not sent: they are the wire's reaction to a fault, not traffic.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,12 +17,11 @@ import can
 from canbench.plant.can.controller import CanController
 from canbench.plant.can.wire import CanWire, WireEvent
 from canbench.plant.kernel import NS_PER_S
+from canbench.tools.log_reader import LogReadError, ReadReport, read_log
+
+__all__ = ["LogReadError", "LogReplayer", "ReplayReport", "read_log"]
 
 SPACINGS = ("original", "fast")
-
-
-class LogReadError(ValueError):
-    """A log that cannot be read (missing, unknown format, corrupt line): one clear line."""
 
 
 @dataclass(slots=True)
@@ -31,18 +29,6 @@ class ReplayReport:
     frames_queued: int = 0
     error_frames_skipped: int = 0
     finished: bool = False
-
-
-def read_log(path: str | Path) -> Iterator[can.Message]:
-    """Frames of a log in any python-can format, with a clear error for a bad file."""
-    path = Path(path)
-    if not path.is_file():
-        raise LogReadError(f"no log file at {path}")
-    try:
-        reader = can.LogReader(path)
-        yield from reader
-    except (ValueError, OSError, IndexError, KeyError, can.CanError) as exc:
-        raise LogReadError(f"cannot read log {path}: {exc}") from exc
 
 
 class LogReplayer:
@@ -63,7 +49,8 @@ class LogReplayer:
         self.report = ReplayReport()
         # FIFO mailboxes: a replay keeps the log's order rather than re-prioritising by id
         self.controller = wire.attach(CanController(node_name, mailbox_order="fifo"))
-        self._frames = read_log(path)
+        self.read_report = ReadReport(Path(path))
+        self._frames = read_log(path, self.read_report)
         self._first_log_s: float | None = None
         self._start_ns = wire.kernel.now_ns
         self._next: can.Message | None = None
