@@ -20,11 +20,13 @@ What is skipped is counted in a `ReadReport`, never raised. A file with nothing 
 from __future__ import annotations
 
 import gzip
+import logging
 import math
 import sqlite3
 import struct
 import zlib
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,13 +34,11 @@ from typing import Any
 import can
 from can.io.blf import FILE_HEADER_STRUCT, BLFParseError
 
+from canbench.plant.can.bitstream import FrameError, frame_bits
+
 MAX_LINE_BYTES = 4096  # an FD frame's longest ASC line is under 500 characters
 MAX_PROBLEMS_KEPT = 5  # the first few reasons are shown; the count covers all
-STANDARD_ID_MAX = 0x7FF
-EXTENDED_ID_MAX = 0x1FFFFFFF
-CLASSIC_MAX_BYTES = 8
-FD_LENGTHS = frozenset((0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64))
-DLC_MAX = 15
+PYTHON_CAN_IO_LOGGER = "can.io"
 TEXT_READERS = {
     ".log": can.CanutilsLogReader,
     ".asc": can.ASCReader,
@@ -81,21 +81,52 @@ class ReadReport:
 
 
 def frame_problem(msg: can.Message) -> str | None:
-    """Why no CAN controller could have sent `msg`, or None."""
-    if not math.isfinite(msg.timestamp):
-        return f"timestamp {msg.timestamp}"
-    limit = EXTENDED_ID_MAX if msg.is_extended_id else STANDARD_ID_MAX
-    if not 0 <= msg.arbitration_id <= limit:
-        kind = "extended" if msg.is_extended_id else "standard"
-        return f"{kind} id 0x{msg.arbitration_id:X} out of range"
-    length = len(msg.data or b"")
-    if msg.is_fd and length not in FD_LENGTHS:
-        return f"{length}-byte CAN FD frame"
-    if not msg.is_fd and length > CLASSIC_MAX_BYTES:
-        return f"{length}-byte classic frame"
-    if not 0 <= msg.dlc <= DLC_MAX:
-        return f"DLC {msg.dlc}"
+    """Why no CAN controller could have sent `msg`, or None: the wire's own frame rules
+    (`frame_bits`: identifier range, payload length against DLC, classic or FD)."""
+    stamp = msg.timestamp
+    if not isinstance(stamp, int | float) or not math.isfinite(stamp):
+        return f"timestamp {stamp!r}"
+    if msg.is_error_frame:
+        return None
+    try:
+        frame_bits(
+            msg.arbitration_id,
+            msg.data if msg.data is not None else b"",
+            is_extended=bool(msg.is_extended_id),
+            is_remote=bool(msg.is_remote_frame),
+            dlc=msg.dlc,
+            is_fd=bool(msg.is_fd),
+            bitrate_switch=bool(msg.bitrate_switch),
+            error_state_indicator=bool(msg.error_state_indicator),
+        )
+    except (FrameError, TypeError, ValueError, OverflowError) as exc:
+        return str(exc) or type(exc).__name__
     return None
+
+
+class _ReaderLog(logging.Handler):
+    """python-can's readers log what they skip (a TRC line, a BLF container): count it as
+    skipped instead of letting it reach stderr as an unformatted line."""
+
+    def __init__(self, report: ReadReport) -> None:
+        super().__init__(logging.WARNING)
+        self.report = report
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.report.skip("reader", record.getMessage()[:120])
+
+
+@contextmanager
+def _python_can_warnings(report: ReadReport) -> Iterator[None]:
+    logger = logging.getLogger(PYTHON_CAN_IO_LOGGER)
+    handler, propagate = _ReaderLog(report), logger.propagate
+    logger.addHandler(handler)
+    logger.propagate = False
+    try:
+        yield
+    finally:
+        logger.removeHandler(handler)
+        logger.propagate = propagate
 
 
 def read_log(path: str | Path, report: ReadReport | None = None) -> Iterator[can.Message]:
@@ -105,6 +136,14 @@ def read_log(path: str | Path, report: ReadReport | None = None) -> Iterator[can
     report = report if report is not None else ReadReport(path)
     if not path.is_file():
         raise LogReadError(f"no log file at {path}")
+    with _python_can_warnings(report):
+        yield from _checked(path, report)
+    if report.frames == 0 and (report.malformed or report.truncated):
+        reason = report.problems[0] if report.problems else report.truncated
+        raise LogReadError(f"cannot read log {path}: nothing readable ({reason})")
+
+
+def _checked(path: Path, report: ReadReport) -> Iterator[can.Message]:
     for msg in _raw_messages(path, report):
         problem = frame_problem(msg)
         if problem is None:
@@ -112,9 +151,6 @@ def read_log(path: str | Path, report: ReadReport | None = None) -> Iterator[can
             yield msg
         else:
             report.skip(f"frame {report.frames + report.malformed + 1}", problem)
-    if report.frames == 0 and (report.malformed or report.truncated):
-        reason = report.problems[0] if report.problems else report.truncated
-        raise LogReadError(f"cannot read log {path}: nothing readable ({reason})")
 
 
 def _raw_messages(path: Path, report: ReadReport) -> Iterator[can.Message]:
