@@ -51,7 +51,8 @@ def test_a_3000_byte_prefix_of_a_blf_warns_where_it_stops(logs, tmp_path, capsys
     for command in COMMANDS:
         code, _, err = cli(capsys, command[0], str(prefix), *command[1:])
         assert code == 0
-        assert err == [f"canbench: warning: {prefix}: {report.truncated}"]
+        warnings = [line for line in err if line.startswith("canbench: warning:")]
+        assert warnings == [f"canbench: warning: {prefix}: {report.truncated}"]
 
 
 @pytest.mark.parametrize(
@@ -93,7 +94,9 @@ def test_a_1000_byte_classic_frame_in_a_candump_log_is_skipped_and_counted(logs,
     assert report.malformed == 1 and "got 1000" in report.problems[0]
     code, out, err = cli(capsys, "replay", str(path))
     assert code == 0 and "malformed     1 records skipped" in out
-    assert len(err) == 1 and err[0].startswith("canbench: warning:")
+    assert [line for line in err if "warning" in line] == [
+        f"canbench: warning: {path}: skipped 1 malformed (first: {report.problems[0]})"
+    ]
 
 
 @pytest.mark.parametrize("suffix", [".log", ".asc"])

@@ -35,20 +35,20 @@ import can
 from canbench.plant.kernel import NS_PER_S
 from canbench.plant.realtime import RealtimePacer
 from canbench.plant.world import World
+from canbench.tools.bitrate import Bitrate, BitrateUnknown, learn_bitrate
 from canbench.tools.decode import DbcError, load_dbc, shipped_dbc_path
 from canbench.tools.log_reader import ReadReport
 from canbench.tools.log_stats import (
-    DEFAULT_BITRATE_BPS,
     DEFAULT_WINDOW_S,
     LogStatsError,
+    compute_stats,
     format_stats,
-    log_stats,
     parse_pair,
 )
 from canbench.tools.output_files import atomic_output
 from canbench.tools.output_paths import OutputPathError, check_outputs
 from canbench.tools.recorder import LogWriteError, WireRecorder
-from canbench.tools.replay import LogReadError, LogReplayer
+from canbench.tools.replay import LogReadError, LogReplayer, ReplayReport, read_log
 from canbench.tools.scenario import ScenarioError
 from canbench.tools.scenarios import load_scenario, scenario_names
 from canbench.tools.sweep.command import (
@@ -87,6 +87,7 @@ USER_ERRORS = (
     DbcError,
     *SWEEP_ERRORS,
     OutputPathError,
+    BitrateUnknown,
 )
 
 
@@ -195,7 +196,7 @@ def build_parser() -> argparse.ArgumentParser:
     stats.add_argument("log", type=Path, metavar="LOG")
     stats.add_argument(
         "--bitrate", type=_bitrate, metavar="BPS",
-        help=f"bus bitrate (default: the DBC's Baudrate, else {DEFAULT_BITRATE_BPS})",
+        help="bus bitrate (default: the log's metadata, the DBC's Baudrate, or inferred)",
     )  # fmt: skip
     stats.add_argument(
         "--window", type=_positive_float, default=DEFAULT_WINDOW_S, metavar="S",
@@ -214,9 +215,10 @@ def build_parser() -> argparse.ArgumentParser:
     replay.add_argument("--fast", action="store_true", help="back to back, not original spacing")
     replay.add_argument("--channel", default="can0", help="wire name (can0)")
     replay.add_argument(
-        "--bitrate", type=_bitrate, default=DEFAULT_BITRATE_BPS, metavar="BPS",
-        help=f"wire bitrate ({DEFAULT_BITRATE_BPS})",
+        "--bitrate", type=_bitrate, metavar="BPS",
+        help="wire bitrate (default: the log's metadata, the DBC's Baudrate, or inferred)",
     )  # fmt: skip
+    replay.add_argument("--dbc", type=Path, metavar="FILE", help="DBC with the bus Baudrate")
     replay.add_argument("--log", dest="record", type=Path, metavar="FILE", help="re-record")
     _realtime_options(replay)
     replay.set_defaults(handler=cmd_replay)
@@ -445,16 +447,32 @@ def cmd_dbc(args: argparse.Namespace, out: TextIO) -> int:
 
 # -- decode, stats -----------------------------------------------------------------------------
 def cmd_decode(args: argparse.Namespace, out: TextIO) -> int:
-    from canbench.tools.decode import decode_log
+    from canbench.tools.decode import decode_messages
 
     t0: float | None = 0.0 if args.absolute else None
     report = ReadReport(args.log)
-    for frame in decode_log(args.log, args.dbc, report):
+    db = load_dbc(args.dbc)
+    messages = list(read_log(args.log, report))
+    for frame in decode_messages(db, messages):
         if t0 is None:
             t0 = frame.timestamp_s
         out.write(frame.format(t0) + "\n")
+    try:
+        rate = _learn_bitrate(args, messages)
+        sys.stderr.write(f"canbench: bitrate {rate.bitrate_bps} bit/s {rate.source}\n")
+    except BitrateUnknown as exc:  # decoding needs no bitrate: say so, and go on
+        sys.stderr.write(f"canbench: note: {exc}\n")
     _warn(report)
     return EXIT_OK
+
+
+def _learn_bitrate(args: argparse.Namespace, frames: Sequence[can.Message]) -> Bitrate:
+    """The bitrate from --bitrate, the log's metadata, --dbc's (or the shipped DBC's)
+    Baudrate, or the frames; BitrateUnknown when none tells."""
+    db = load_dbc(args.dbc)
+    name = str(args.dbc) if args.dbc is not None else "the shipped DBC"
+    given = getattr(args, "bitrate", None)
+    return learn_bitrate(args.log, frames, given_bps=given, db=db, dbc_name=name)
 
 
 def _warn(report: ReadReport) -> None:
@@ -468,21 +486,16 @@ def _names(dbc: Path | None) -> dict[tuple[int, bool], str]:
     return {(m.frame_id, m.is_extended_frame): m.name for m in db.messages}
 
 
-def _dbc_bitrate(dbc: Path | None) -> int | None:
-    db = load_dbc(dbc)
-    rates = {bus.baudrate for bus in db.buses if bus.baudrate}
-    return rates.pop() if len(rates) == 1 else None
-
-
 def cmd_stats(args: argparse.Namespace, out: TextIO) -> int:
     check_outputs({"plot": args.plot}, inputs={"log": args.log})
-    bitrate = args.bitrate or _dbc_bitrate(args.dbc) or DEFAULT_BITRATE_BPS
     report = ReadReport(args.log)
-    stats = log_stats(
-        args.log, bitrate_bps=bitrate, window_s=args.window, pairs=args.pairs, report=report
+    frames = list(read_log(args.log, report))
+    rate = _learn_bitrate(args, frames)
+    stats = compute_stats(
+        frames, bitrate_bps=rate.bitrate_bps, window_s=args.window, pairs=args.pairs
     )
     names = _names(args.dbc)
-    out.write(format_stats(stats, names) + "\n")
+    out.write(format_stats(stats, names, bitrate_source=rate.source) + "\n")
     if report.malformed:
         out.write(f"malformed     {report.malformed} records skipped\n")
     _warn(report)
@@ -507,11 +520,14 @@ def cmd_replay(args: argparse.Namespace, out: TextIO) -> int:
     check_outputs({"log": args.record}, inputs={"log": args.log})
     if args.bridge is not None:
         _check_bridge_available()
+    read_report = ReadReport(args.log)
+    frames = list(read_log(args.log, read_report))
+    bitrate = _learn_bitrate(args, frames)
     world = World()
-    wire = world.wire(args.channel, args.bitrate)
+    wire = world.wire(args.channel, bitrate.bitrate_bps)
     rate = args.realtime or (BRIDGE_REALTIME_RATE if args.bridge is not None else None)
     with stop_on_signals(world) as received:  # until the re-recorded log is on disk
-        replayer = LogReplayer(wire, args.log, spacing="fast" if args.fast else "original")
+        replayer = LogReplayer(wire, frames, spacing="fast" if args.fast else "original")
         recorder = WireRecorder(wire, args.record) if args.record is not None else None
         close_bridge = start_bridge(wire, *args.bridge) if args.bridge is not None else None
         wall_start = time.perf_counter()
@@ -526,20 +542,33 @@ def cmd_replay(args: argparse.Namespace, out: TextIO) -> int:
         wall_s = time.perf_counter() - wall_start
     interrupted = received.get("signal")
     rows = [
+        ("bitrate", f"{bitrate.bitrate_bps} bit/s {bitrate.source}"),
         ("replayed", f"{report.frames_queued} frames ({wire.frames} on the wire)"),
         ("error frames", f"{report.error_frames_skipped} in the log, not sent"),
         ("sim time", f"{world.kernel.now_s:.6f} s"),
         ("wall time", f"{wall_s:.3f} s"),
     ]
-    if replayer.read_report.malformed:
-        rows.append(("malformed", f"{replayer.read_report.malformed} records skipped"))
+    if not args.fast:
+        rows.append(("late frames", _lateness(report)))
+    if read_report.malformed:
+        rows.append(("malformed", f"{read_report.malformed} records skipped"))
     if recorder is not None:
         rows.append(("log", f"{recorder.path} ({recorder.frames_written} frames)"))
     if interrupted:
         rows.append(("interrupted", f"by {interrupted}"))
     out.write("\n".join(f"{k:<12}  {v}" for k, v in rows) + "\n")
-    _warn(replayer.read_report)
+    for late in report.late:  # each one: the log does not fit this bitrate there
+        can_id = f"{late.arbitration_id:08X}" if late.is_extended else f"{late.arbitration_id:03X}"
+        out.write(f"late  {late.recorded_s:12.6f} s  {can_id:>8}  +{late.late_s * 1e3:.3f} ms\n")
+    _warn(read_report)
     return SIGNAL_EXIT_CODES.get(interrupted or "", EXIT_OK)
+
+
+def _lateness(report: ReplayReport) -> str:
+    if not report.late:
+        return f"none ({report.frames_on_time} frames ended at their recorded offsets)"
+    worst = max(late.late_s for late in report.late)
+    return f"{len(report.late)} of {report.frames_queued}, up to {worst * 1e3:.3f} ms (below)"
 
 
 def _replay(
@@ -550,7 +579,7 @@ def _replay(
 
     def done() -> bool:
         # the last frame leaves its mailbox at its end of frame
-        return bool(received) or (report.finished and not replayer.controller.pending)
+        return bool(received) or replayer.done
 
     if rate is not None:
         pacer = world.pacer = RealtimePacer(kernel, rate, slice_s=REPLAY_SLICE_S / 10)

@@ -296,12 +296,18 @@ def _ms(value: float | None) -> str:
     return "-" if value is None else f"{value * 1e3:.3f}"
 
 
-def format_stats(stats: LogStats, names: Mapping[tuple[int, bool], str] | None = None) -> str:
-    """The statistics as plain aligned tables."""
+def format_stats(
+    stats: LogStats,
+    names: Mapping[tuple[int, bool], str] | None = None,
+    *,
+    bitrate_source: str = "",
+) -> str:
+    """The statistics as plain aligned tables; `bitrate_source` says where the bitrate came
+    from ("from the log's metadata (x.log.meta.json)")."""
     names = names or {}
     lines = [
         f"duration      {stats.duration_s:.6f} s",
-        f"bitrate       {stats.bitrate_bps} bit/s",
+        f"bitrate       {stats.bitrate_bps} bit/s {bitrate_source}".rstrip(),
         f"frames        {stats.frames}",
         f"error frames  {stats.error_frames}",
         f"bus load      {stats.mean_load * 100:.2f} % mean, {stats.peak_load * 100:.2f} % peak"

@@ -20,7 +20,7 @@ from pathlib import Path
 PARTIAL_MARK = ".partial"
 
 
-def _is_special(path: Path) -> bool:
+def is_special(path: Path) -> bool:
     """True for an existing target that is not a regular file (device, pipe, socket)."""
     try:
         return path.exists() and not path.is_file() and not path.is_dir()
@@ -41,7 +41,7 @@ class OutputFile:
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
-        self.in_place = _is_special(self.path)
+        self.in_place = is_special(self.path)
         self.write_path = self.path if self.in_place else partial_path(self.path)
         self._done = False
 

@@ -15,6 +15,9 @@ from collections.abc import Mapping
 from importlib.util import find_spec
 from pathlib import Path
 
+from canbench.tools.bitrate import sidecar_path
+from canbench.tools.output_files import is_special
+
 #: a `.gz` log compresses one of these text formats (python-can's `Logger` refuses the others)
 GZIP_FORMATS = (".asc", ".csv", ".log", ".trc", ".txt")
 #: formats python-can writes only with an optional package installed
@@ -72,6 +75,8 @@ def check_outputs(
     """Raise OutputPathError for the first output (by role: "log", "summary", "plot", ...) that
     cannot be written, or that is an input or another output."""
     given = {role: Path(path) for role, path in outputs.items() if path is not None}
+    if "log" in given and not is_special(given["log"]):  # the recorder's metadata beside it
+        given["log metadata"] = sidecar_path(given["log"])
     for role, path in given.items():
         _check_one(role, path)
     seen: dict[tuple[object, ...], str] = {

@@ -6,7 +6,8 @@ through `SqliteLogWriter`, which keeps every frame. Frames are written synchrono
 wire tap, so the file holds exactly the frames the wire carried. The log is written to a
 partial file and renamed onto its path by `close()` (see `output_files`), so the path holds a
 complete log or its previous content, never half of one; `close()` is safe to call twice (it
-runs on Ctrl-C and SIGTERM too).
+runs on Ctrl-C and SIGTERM too). Beside the log, `NAME.meta.json` records the wire's bitrate
+and channel (see `bitrate.py`).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from __future__ import annotations
 import errno
 import gzip
 import io
+import json
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import TextIO
@@ -22,7 +24,8 @@ import can
 from can.io.logger import MESSAGE_WRITERS
 
 from canbench.plant.can.wire import CanWire, WireEvent, WireEventKind
-from canbench.tools.output_files import OutputFile
+from canbench.tools.bitrate import sidecar, sidecar_path
+from canbench.tools.output_files import OutputFile, atomic_output
 from canbench.tools.output_paths import GZIP_FORMATS
 from canbench.tools.sqlite_log import SqliteLogWriter
 
@@ -101,8 +104,21 @@ class WireRecorder:
             return
         try:
             self._output.commit()
+            self._write_sidecar()
         except OSError as exc:
             raise LogWriteError(exc.errno, f"closing log {self.path}: {exc.strerror}") from exc
+
+    def _write_sidecar(self) -> None:
+        """The wire's bitrate and channel beside the log, for `stats`, `replay` and `decode`
+        (not beside a device or pipe written in place)."""
+        if self._output.in_place:
+            return
+        meta = sidecar(
+            self.path, bitrate_bps=self.wire.bitrate_bps, channel=self.wire.name,
+            epoch_s=self.epoch_s,
+        )  # fmt: skip
+        with atomic_output(sidecar_path(self.path)) as partial:
+            partial.write_text(json.dumps(meta, indent=2) + "\n")
 
     def __enter__(self) -> WireRecorder:
         return self

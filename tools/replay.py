@@ -1,27 +1,45 @@
 """Replay a recorded log onto a simulated wire, in virtual time.
 
-Two pacings: `spacing="original"` keeps each frame's offset from the first one (frames are
-queued at their recorded instant, so the wire reproduces the original schedule whenever the bus
-was not saturated); `spacing="fast"` keeps the TX mailboxes full, so frames follow each other
-back to back with only arbitration and intermission between them. Error frames in a log are
-counted but not sent: they are the wire's reaction to a fault, not traffic.
+Two pacings: `spacing="original"` keeps each frame's schedule: a frame is queued at its
+recorded start of frame (its end-of-frame stamp less its own length at the wire's bitrate), so
+at the log's bitrate every frame ends at its recorded offset from the first, to the stamps'
+resolution; at a bitrate the log does not fit, frames wait for the bus and each late frame's
+lateness is reported (`ReplayReport.late`), and frames the controller cannot take yet wait in
+the replayer, never overflowing its TX queue. `spacing="fast"` keeps the TX mailboxes full,
+so frames follow each other back to back with only arbitration and intermission between
+them. Error frames in a log are counted but not sent: they are the wire's reaction to a fault,
+not traffic.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections import deque
+from collections.abc import Iterable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import can
 
+from canbench.plant.can.bitstream import frame_bits
 from canbench.plant.can.controller import CanController
-from canbench.plant.can.wire import CanWire, WireEvent
+from canbench.plant.can.wire import CanWire, WireEvent, WireEventKind
 from canbench.plant.kernel import NS_PER_S
 from canbench.tools.log_reader import LogReadError, ReadReport, read_log
 
-__all__ = ["LogReadError", "LogReplayer", "ReplayReport", "read_log"]
+__all__ = ["LateFrame", "LogReadError", "LogReplayer", "ReplayReport", "read_log"]
 
 SPACINGS = ("original", "fast")
+#: a frame ending later than its recorded offset by more than the stamps' resolution is late
+LATE_TOLERANCE_NS = 1_500
+
+
+@dataclass(frozen=True, slots=True)
+class LateFrame:
+    index: int  # position among the replayed frames, from 0
+    arbitration_id: int
+    is_extended: bool
+    recorded_s: float  # end of frame in the log, from the first frame's start
+    late_s: float  # replayed end of frame minus recorded
 
 
 @dataclass(slots=True)
@@ -29,15 +47,17 @@ class ReplayReport:
     frames_queued: int = 0
     error_frames_skipped: int = 0
     finished: bool = False
+    frames_on_time: int = 0
+    late: list[LateFrame] = field(default_factory=list)
 
 
 class LogReplayer:
-    """A node on `wire` that sends a log's frames again."""
+    """A node on `wire` that sends a log's frames again (from a path, or frames already read)."""
 
     def __init__(
         self,
         wire: CanWire,
-        path: str | Path,
+        log: str | Path | Iterable[can.Message],
         *,
         spacing: str = "original",
         node_name: str = "replay",
@@ -49,15 +69,20 @@ class LogReplayer:
         self.report = ReplayReport()
         # FIFO mailboxes: a replay keeps the log's order rather than re-prioritising by id
         self.controller = wire.attach(CanController(node_name, mailbox_order="fifo"))
-        self.read_report = ReadReport(Path(path))
-        self._frames = read_log(path, self.read_report)
-        self._first_log_s: float | None = None
+        if isinstance(log, str | Path):
+            self.read_report = ReadReport(Path(log))
+            self._frames = iter(read_log(log, self.read_report))
+        else:
+            self.read_report = ReadReport(Path("-"))
+            self._frames = iter(log)
+        self._first_start_s: float | None = None
         self._start_ns = wire.kernel.now_ns
-        self._next: can.Message | None = None
+        self._backlog: deque[tuple[can.Message, int]] = deque()  # frame, expected end ns
+        self._expected: deque[tuple[can.Message, int]] = deque()  # in the controller, in order
 
     def start(self) -> ReplayReport:
+        self.wire.add_tap(self._on_wire)
         if self.spacing == "fast":
-            self.wire.add_tap(self._top_up)
             self._fill_mailboxes()
         else:
             self._schedule_next()
@@ -72,35 +97,84 @@ class LogReplayer:
         self.report.finished = True
         return None
 
-    def _send(self, msg: can.Message) -> None:
+    def _send(self, msg: can.Message, expected_end_ns: int = -1) -> None:
         msg.is_rx = False
         self.controller.send(msg)
+        self._expected.append((msg, expected_end_ns))
         self.report.frames_queued += 1
 
+    def _on_wire(self, event: WireEvent) -> None:
+        if event.sender != self.controller.name or event.kind is not WireEventKind.FRAME:
+            return
+        msg, expected_ns = self._expected.popleft()
+        if expected_ns >= 0:
+            self._judge(msg, expected_ns, event.end_ns)
+        if self.spacing == "fast":
+            self._fill_mailboxes()
+        else:
+            self._drain_backlog()
+
+    def _judge(self, msg: can.Message, expected_ns: int, end_ns: int) -> None:
+        late_ns = end_ns - expected_ns
+        index = self.report.frames_on_time + len(self.report.late)
+        if late_ns <= LATE_TOLERANCE_NS:
+            self.report.frames_on_time += 1
+            return
+        recorded_s = (expected_ns - self._start_ns) / NS_PER_S
+        self.report.late.append(
+            LateFrame(index, msg.arbitration_id, msg.is_extended_id, recorded_s, late_ns / NS_PER_S)
+        )
+
     # -- original spacing ---------------------------------------------------------------------
+    def _frame_ns(self, msg: can.Message) -> int:
+        bits = frame_bits(
+            msg.arbitration_id,
+            bytes(msg.data),
+            is_extended=msg.is_extended_id,
+            is_remote=msg.is_remote_frame,
+            dlc=msg.dlc,
+            is_fd=msg.is_fd,
+            bitrate_switch=msg.bitrate_switch,
+            error_state_indicator=msg.error_state_indicator,
+        )
+        return bits.duration_ns(self.wire.bitrate_bps, self.wire.data_bitrate_bps)
+
     def _schedule_next(self) -> None:
         msg = self._take()
         if msg is None:
             return
-        if self._first_log_s is None:
-            self._first_log_s = msg.timestamp
-        offset_ns = round((msg.timestamp - self._first_log_s) * NS_PER_S)
-        when = max(self._start_ns + offset_ns, self.wire.kernel.now_ns)
-        self.wire.kernel.call_at(when, lambda: self._send_and_continue(msg))
+        length_ns = self._frame_ns(msg)
+        if self._first_start_s is None:
+            self._first_start_s = msg.timestamp - length_ns / NS_PER_S
+        # t_start = t_end - length; the first frame starts when the replay does
+        end_ns = self._start_ns + round((msg.timestamp - self._first_start_s) * NS_PER_S)
+        when = max(end_ns - length_ns, self.wire.kernel.now_ns)
+        self.wire.kernel.call_at(when, lambda: self._release(msg, end_ns))
 
-    def _send_and_continue(self, msg: can.Message) -> None:
-        self._send(msg)
+    def _release(self, msg: can.Message, end_ns: int) -> None:
+        if self._backlog or not self._room():
+            self._backlog.append((msg, end_ns))
+        else:
+            self._send(msg, end_ns)
         self._schedule_next()
+
+    def _room(self) -> bool:
+        controller = self.controller
+        return controller.pending < controller.mailbox_count + controller.tx_queue_len
+
+    def _drain_backlog(self) -> None:
+        while self._backlog and self._room():
+            self._send(*self._backlog.popleft())
 
     # -- as fast as possible ------------------------------------------------------------------
     def _fill_mailboxes(self) -> None:
         while self.controller.pending < self.controller.mailbox_count:
             msg = self._take()
             if msg is None:
-                self.wire.remove_tap(self._top_up)
                 return
             self._send(msg)
 
-    def _top_up(self, event: WireEvent) -> None:
-        if event.sender == self.controller.name:
-            self._fill_mailboxes()
+    @property
+    def done(self) -> bool:
+        """Every frame of the log has left the wire."""
+        return self.report.finished and not self._backlog and not self.controller.pending

@@ -90,7 +90,11 @@ def run_case(path: Path) -> str:
                 return f"failed: {command[0]} exit 2 with {len(lines)} lines: {lines[:3]}"
             verdicts.append("refused")
         elif code == 0:
-            verdicts.append("warned" if lines else "clean")
+            stray = [line for line in lines if not line.startswith("canbench: ")]
+            if stray:
+                return f"failed: {command[0]} wrote stray lines: {stray[:3]}"
+            warned = any(line.startswith("canbench: warning: ") for line in lines)
+            verdicts.append("warned" if warned else "clean")
         else:
             return f"failed: {command[0]} exit {code}"
     for verdict in ("refused", "warned"):
