@@ -10,6 +10,7 @@
     canbench decode LOG [--dbc FILE] [--absolute]
     canbench stats LOG [--bitrate BPS] [--window S] [--pair REQ:RESP]... [--dbc FILE]
                  [--plot FILE.png]
+    canbench convert IN OUT
     canbench replay LOG [--fast] [--channel NAME] [--bitrate BPS] [--realtime [RATE]]
                  [--bridge INTERFACE[:CHANNEL]] [--log FILE]
 
@@ -209,6 +210,11 @@ def build_parser() -> argparse.ArgumentParser:
     stats.add_argument("--dbc", type=Path, metavar="FILE", help="DBC for message names")
     stats.add_argument("--plot", type=Path, metavar="FILE.png", help="bus-load plot")
     stats.set_defaults(handler=cmd_stats)
+
+    convert = commands.add_parser("convert", help="convert a log to another format")
+    convert.add_argument("log", type=Path, metavar="IN")
+    convert.add_argument("target", type=Path, metavar="OUT", help="format by extension")
+    convert.set_defaults(handler=cmd_convert)
 
     replay = commands.add_parser("replay", help="replay a log onto a simulated wire")
     replay.add_argument("log", type=Path, metavar="LOG")
@@ -508,6 +514,16 @@ def cmd_stats(args: argparse.Namespace, out: TextIO) -> int:
         except (OSError, ValueError) as exc:
             raise CliError(f"cannot write plot {args.plot}: {exc}") from None
         out.write(f"plot          {args.plot}\n")
+    return EXIT_OK
+
+
+# -- convert -----------------------------------------------------------------------------------
+def cmd_convert(args: argparse.Namespace, out: TextIO) -> int:
+    from canbench.tools.convert import convert_log
+
+    result = convert_log(args.log, args.target)
+    out.write(f"{args.target}  {result.frames} frames from {args.log}\n")
+    _warn(result.read)
     return EXIT_OK
 
 

@@ -27,6 +27,7 @@ from canbench.plant.can.wire import CanWire, WireEvent, WireEventKind
 from canbench.tools.bitrate import sidecar, sidecar_path
 from canbench.tools.output_files import OutputFile, atomic_output
 from canbench.tools.output_paths import GZIP_FORMATS
+from canbench.tools.pcapng import PcapngWriter
 from canbench.tools.sqlite_log import SqliteLogWriter
 
 #: Virtual time zero is written as this Unix time, so logs are byte-identical between runs and
@@ -57,15 +58,14 @@ class WireRecorder:
         self.error_frames_written = 0
         self._output = OutputFile(self.path)
         try:
-            self._writer = _open_writer(self._output.write_path, epoch_s)
+            self._writer = open_writer(self._output.write_path, epoch_s, self._metadata())
         except (ValueError, NotImplementedError) as exc:
             self._output.discard()
             raise LogWriteError(errno.EINVAL, f"cannot log to {self.path}: {exc}") from exc
         except OSError as exc:
             self._output.discard()
             raise LogWriteError(exc.errno, f"cannot open log {self.path}: {exc.strerror}") from exc
-        # python-can's TRC writer has no error frames (it warns once per frame): leave them out
-        self._errors = include_errors and not isinstance(self._writer, can.TRCWriter)
+        self._errors = include_errors and writes_error_frames(self._writer)
         self._open = True
         wire.add_tap(self.on_event)
 
@@ -108,15 +108,16 @@ class WireRecorder:
         except OSError as exc:
             raise LogWriteError(exc.errno, f"closing log {self.path}: {exc.strerror}") from exc
 
+    def _metadata(self) -> dict[str, object]:
+        return {"bitrate_bps": self.wire.bitrate_bps, "channel": self.wire.name,
+                "epoch_s": self.epoch_s}  # fmt: skip
+
     def _write_sidecar(self) -> None:
         """The wire's bitrate and channel beside the log, for `stats`, `replay` and `decode`
         (not beside a device or pipe written in place)."""
         if self._output.in_place:
             return
-        meta = sidecar(
-            self.path, bitrate_bps=self.wire.bitrate_bps, channel=self.wire.name,
-            epoch_s=self.epoch_s,
-        )  # fmt: skip
+        meta = sidecar(self.path, **self._metadata())  # type: ignore[arg-type]
         with atomic_output(sidecar_path(self.path)) as partial:
             partial.write_text(json.dumps(meta, indent=2) + "\n")
 
@@ -127,12 +128,24 @@ class WireRecorder:
         self.close()
 
 
-def _open_writer(path: Path, epoch_s: float) -> can.io.generic.MessageWriter:
+def writes_error_frames(writer: can.io.generic.MessageWriter) -> bool:
+    """python-can's TRC writer has no error frames (it warns once per frame): leave them out."""
+    return not isinstance(writer, can.TRCWriter)
+
+
+def open_writer(
+    path: Path, epoch_s: float, metadata: dict[str, object]
+) -> can.io.generic.MessageWriter:
+    """The writer for `path`'s format: python-can's, or canbench's for `.db` (every frame),
+    `.asc` (dated from the epoch in UTC), `.pcapng` (`metadata` in its header) and gzip
+    (no name or date in the gzip header)."""
     suffixes = [suffix.lower() for suffix in path.suffixes[-2:]]
     compressed = suffixes[-1:] == [".gz"]
     kind = suffixes[0] if compressed and len(suffixes) == 2 else path.suffix.lower()
     if kind == ".db" and not compressed:
         return SqliteLogWriter(path)
+    if kind == ".pcapng" and not compressed:  # the run's metadata in the section header
+        return PcapngWriter(path, comment=json.dumps(metadata, sort_keys=True))
     if not compressed:
         return EpochAscWriter(path, epoch_s=epoch_s) if kind == ".asc" else can.Logger(path)
     if kind not in GZIP_FORMATS:
