@@ -61,6 +61,7 @@ def test_a_3000_byte_prefix_of_a_blf_warns_where_it_stops(logs, tmp_path, capsys
         (b"", "empty file"),
         (b"\x00\x01garbage" * 100, "not a BLF file"),
         (b"LOGG", "not a BLF file"),
+        (b"LOGG" + (10).to_bytes(4, "little") + bytes(140), "header size 10"),
     ],
 )
 def test_an_empty_or_random_blf_is_one_line(tmp_path, capsys, content, words):

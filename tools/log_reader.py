@@ -269,6 +269,8 @@ def _blf_messages(path: Path, report: ReadReport) -> Iterator[can.Message]:
     if len(head) < FILE_HEADER_STRUCT.size or head[:4] != b"LOGG":
         raise LogReadError(f"cannot read log {path}: not a BLF file (no LOGG header)")
     header = FILE_HEADER_STRUCT.unpack(head)
+    if header[1] < FILE_HEADER_STRUCT.size:  # python-can would read a negative length
+        raise LogReadError(f"cannot read log {path}: not a BLF file (header size {header[1]})")
     recorded_size, object_count = header[10], header[12]
     reader = can.BLFReader(path)
     objects = 0
