@@ -177,5 +177,5 @@ def test_the_cli_reports_a_read_only_folder_in_one_line(read_only_folder, what):
 def test_a_log_in_a_missing_folder_or_of_unknown_format_is_one_line(tmp_path):
     missing = run_cli(["run", "demo", "--log", str(tmp_path / "nope" / "x.log")])
     assert_one_clear_line(missing, "no folder")
-    unknown = run_cli(["run", "demo", "--log", str(tmp_path / "x.pcapng")])
+    unknown = run_cli(["run", "demo", "--log", str(tmp_path / "x.nosuch")])
     assert_one_clear_line(unknown, "unknown log format")

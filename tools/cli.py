@@ -277,6 +277,7 @@ def cmd_run(args: argparse.Namespace, out: TextIO) -> int:
         realtime_rate=realtime,
         faults=tuple(args.faults),
         attachments=attachments,
+        signals_end_process=True,
     )
     show_progress = sys.stderr.isatty() if args.progress is None else args.progress
     progress = ProgressLine(sys.stderr) if show_progress else None
@@ -542,7 +543,7 @@ def cmd_replay(args: argparse.Namespace, out: TextIO) -> int:
     world = World()
     wire = world.wire(args.channel, bitrate.bitrate_bps)
     rate = args.realtime or (BRIDGE_REALTIME_RATE if args.bridge is not None else None)
-    with stop_on_signals(world) as received:  # until the re-recorded log is on disk
+    with stop_on_signals(world, then_ignore=True) as received:  # until the log is on disk
         replayer = LogReplayer(wire, frames, spacing="fast" if args.fast else "original")
         recorder = WireRecorder(wire, args.record) if args.record is not None else None
         close_bridge = start_bridge(wire, *args.bridge) if args.bridge is not None else None

@@ -67,7 +67,7 @@ class ReadReport:
     def skip(self, where: str, reason: str) -> None:
         self.malformed += 1
         if len(self.problems) < MAX_PROBLEMS_KEPT:
-            self.problems.append(f"{where}: {reason}")
+            self.problems.append(printable(f"{where}: {reason}"))
 
     def warnings(self) -> list[str]:
         """One line per kind of trouble, for stderr; empty for a clean log."""
@@ -76,8 +76,13 @@ class ReadReport:
             first = self.problems[0] if self.problems else ""
             lines.append(f"{self.path}: skipped {self.malformed} malformed (first: {first})")
         if self.truncated:
-            lines.append(f"{self.path}: {self.truncated}")
+            lines.append(f"{self.path}: {printable(self.truncated)}")
         return lines
+
+
+def printable(text: str) -> str:
+    """`text` on one line: a reason quoting a broken file's bytes must not break the line."""
+    return "".join(c if c.isprintable() else f"\\x{ord(c):02x}" for c in text)
 
 
 def frame_problem(msg: can.Message) -> str | None:

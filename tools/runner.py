@@ -53,15 +53,19 @@ class RunOptions:
     attachments: tuple[Callable[[Scenario], Callable[[], None] | None], ...] = ()
     #: False where the caller owns the signals or runs off the main thread (a sweep's trials)
     handle_signals: bool = True
+    #: the process exits after the run (the command line): a signal's stop ignores later ones
+    signals_end_process: bool = False
 
 
 ProgressCallback = Callable[[float, float, float], None]  # sim_s, duration_s, wall_s
 
 
 @contextmanager
-def stop_on_signals(world: World) -> Iterator[dict[str, str]]:
+def stop_on_signals(world: World, *, then_ignore: bool = False) -> Iterator[dict[str, str]]:
     """SIGINT and SIGTERM ask the kernel to stop after its current event; the first signal
-    names the stop (`received["signal"]`), later ones change nothing."""
+    names the stop (`received["signal"]`), later ones change nothing. With `then_ignore` (a
+    process about to exit, such as the command line), signals stay ignored after a stop, so a
+    second one cannot kill the process on its way out and change its exit code."""
     received: dict[str, str] = {}
 
     def handler(signum: int, _frame: object) -> None:
@@ -75,7 +79,7 @@ def stop_on_signals(world: World) -> Iterator[dict[str, str]]:
         yield received
     finally:
         for signum, old in previous.items():
-            signal.signal(signum, old)
+            signal.signal(signum, signal.SIG_IGN if received and then_ignore else old)
 
 
 def run_scenario(options: RunOptions, progress: ProgressCallback | None = None) -> dict[str, Any]:
@@ -89,7 +93,10 @@ def run_scenario(options: RunOptions, progress: ProgressCallback | None = None) 
     faults = parse_faults(options.faults)  # a bad spec fails before anything is built
     check_outputs(output_roles(options))  # OutputPathError before any simulated time
     world = World(seed=options.seed)
-    signals = stop_on_signals(world) if options.handle_signals else nullcontext({})
+    if options.handle_signals:
+        signals = stop_on_signals(world, then_ignore=options.signals_end_process)
+    else:
+        signals = nullcontext({})
     with use_world(world), signals as received:
         run = _run(world, scenario_class, options, duration_s, faults, progress, received)
         summary, scenario = run
