@@ -70,7 +70,8 @@ def start_long_run(tmp_path, ext):
         [*CLI, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path
     )
     deadline = time.monotonic() + SIGNAL_WAIT_S
-    while not (log.exists() and log.stat().st_size > 64 * 1024):  # written past its buffers
+    # the log is written beside its path and renamed onto it at the end (tools/output_files.py)
+    while not any(p.stat().st_size > 64 * 1024 for p in tmp_path.glob(f".{log.name}.partial*")):
         assert process.poll() is None, process.stderr.read().decode()
         assert time.monotonic() < deadline, "the run never started writing its log"
         time.sleep(0.05)
@@ -176,5 +177,5 @@ def test_the_cli_reports_a_read_only_folder_in_one_line(read_only_folder, what):
 def test_a_log_in_a_missing_folder_or_of_unknown_format_is_one_line(tmp_path):
     missing = run_cli(["run", "demo", "--log", str(tmp_path / "nope" / "x.log")])
     assert_one_clear_line(missing, "no folder")
-    unknown = run_cli(["run", "demo", "--log", str(tmp_path / "x.pcapng")])
+    unknown = run_cli(["run", "demo", "--log", str(tmp_path / "x.nosuch")])
     assert_one_clear_line(unknown, "unknown log format")

@@ -10,6 +10,7 @@
     canbench decode LOG [--dbc FILE] [--absolute]
     canbench stats LOG [--bitrate BPS] [--window S] [--pair REQ:RESP]... [--dbc FILE]
                  [--plot FILE.png]
+    canbench convert IN OUT
     canbench replay LOG [--fast] [--channel NAME] [--bitrate BPS] [--realtime [RATE]]
                  [--bridge INTERFACE[:CHANNEL]] [--log FILE]
 
@@ -35,18 +36,21 @@ import can
 from canbench.plant.kernel import NS_PER_S
 from canbench.plant.realtime import RealtimePacer
 from canbench.plant.world import World
+from canbench.tools.bitrate import Bitrate, BitrateUnknown, learn_bitrate
 from canbench.tools.decode import DbcError, bench_dbc_path, load_dbc, shipped_dbc_path
+from canbench.tools.log_reader import ReadReport
 from canbench.tools.log_stats import (
-    DEFAULT_BITRATE_BPS,
     DEFAULT_WINDOW_S,
     LogStatsError,
+    compute_stats,
     format_stats,
-    log_stats,
     parse_pair,
 )
+from canbench.tools.output_files import atomic_output
+from canbench.tools.output_paths import OutputPathError, check_outputs
 from canbench.tools.planning.cli import PlanError, add_plan_command
 from canbench.tools.recorder import LogWriteError, WireRecorder
-from canbench.tools.replay import LogReadError, LogReplayer
+from canbench.tools.replay import LogReadError, LogReplayer, ReplayReport, read_log
 from canbench.tools.scenario import ScenarioError, check_duration, settings
 from canbench.tools.scenarios import load_scenario, scenario_names
 from canbench.tools.sweep.command import (
@@ -85,6 +89,8 @@ USER_ERRORS = (
     DbcError,
     *SWEEP_ERRORS,
     PlanError,
+    OutputPathError,
+    BitrateUnknown,
 )
 
 
@@ -202,7 +208,7 @@ def build_parser() -> argparse.ArgumentParser:
     stats.add_argument("log", type=Path, metavar="LOG")
     stats.add_argument(
         "--bitrate", type=_bitrate, metavar="BPS",
-        help=f"bus bitrate (default: the DBC's Baudrate, else {DEFAULT_BITRATE_BPS})",
+        help="bus bitrate (default: the log's metadata, the DBC's Baudrate, or inferred)",
     )  # fmt: skip
     stats.add_argument(
         "--window", type=_positive_float, default=DEFAULT_WINDOW_S, metavar="S",
@@ -216,6 +222,11 @@ def build_parser() -> argparse.ArgumentParser:
     stats.add_argument("--plot", type=Path, metavar="FILE.png", help="bus-load plot")
     stats.set_defaults(handler=cmd_stats)
 
+    convert = commands.add_parser("convert", help="convert a log to another format")
+    convert.add_argument("log", type=Path, metavar="IN")
+    convert.add_argument("target", type=Path, metavar="OUT", help="format by extension")
+    convert.set_defaults(handler=cmd_convert)
+
     replay = commands.add_parser("replay", help="replay a log onto a simulated wire")
     replay.add_argument("log", type=Path, metavar="LOG")
     replay.add_argument("--fast", action="store_true", help="back to back, not original spacing")
@@ -226,9 +237,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="do not acknowledge: frames need another node on the wire (ACK errors otherwise)",
     )
     replay.add_argument(
-        "--bitrate", type=_bitrate, default=DEFAULT_BITRATE_BPS, metavar="BPS",
-        help=f"wire bitrate ({DEFAULT_BITRATE_BPS})",
+        "--bitrate", type=_bitrate, metavar="BPS",
+        help="wire bitrate (default: the log's metadata, the DBC's Baudrate, or inferred)",
     )  # fmt: skip
+    replay.add_argument("--dbc", type=Path, metavar="FILE", help="DBC with the bus Baudrate")
     replay.add_argument("--log", dest="record", type=Path, metavar="FILE", help="re-record")
     _realtime_options(replay)
     replay.set_defaults(handler=cmd_replay)
@@ -263,9 +275,6 @@ def cmd_run(args: argparse.Namespace, out: TextIO) -> int:
 
     load_scenario(args.scenario)  # unknown names fail before anything opens
     apply_from_sweep(args)
-    _check_output(args.log, "log", log=True)
-    _check_output(args.summary, "summary")
-    _check_output(args.plot, "plot")
     params = settings(args.params)
     if args.duration is not None:
         check_duration(args.duration)
@@ -287,6 +296,7 @@ def cmd_run(args: argparse.Namespace, out: TextIO) -> int:
         realtime_rate=realtime,
         faults=tuple(args.faults),
         attachments=attachments,
+        signals_end_process=True,
     )
     show_progress = sys.stderr.isatty() if args.progress is None else args.progress
     progress = ProgressLine(sys.stderr) if show_progress else None
@@ -297,21 +307,6 @@ def cmd_run(args: argparse.Namespace, out: TextIO) -> int:
             progress.finish()
     out.write(format_summary(summary) + "\n")
     return SIGNAL_EXIT_CODES.get(summary.get("signal") or "", EXIT_OK)
-
-
-def _check_output(path: Path | None, what: str, *, log: bool = False) -> None:
-    """Fail before a run, not after it, on an output that cannot be written."""
-    if path is None:
-        return
-    folder = path.resolve().parent
-    if not folder.is_dir():
-        raise CliError(f"cannot write {what} {path}: no folder {folder}")
-    if log:
-        from can.io.logger import MESSAGE_WRITERS
-
-        if path.suffix.lower() not in MESSAGE_WRITERS:
-            formats = ", ".join(sorted(MESSAGE_WRITERS))
-            raise CliError(f"cannot log to {path}: unknown log format (use one of {formats})")
 
 
 class ProgressLine:
@@ -508,14 +503,38 @@ def cmd_eds(args: argparse.Namespace, out: TextIO) -> int:
 
 # -- decode, stats -----------------------------------------------------------------------------
 def cmd_decode(args: argparse.Namespace, out: TextIO) -> int:
-    from canbench.tools.decode import decode_log
+    from canbench.tools.decode import decode_messages
 
     t0: float | None = 0.0 if args.absolute else None
-    for frame in decode_log(args.log, args.dbc):
+    report = ReadReport(args.log)
+    db = load_dbc(args.dbc)
+    messages = list(read_log(args.log, report))
+    for frame in decode_messages(db, messages):
         if t0 is None:
             t0 = frame.timestamp_s
         out.write(frame.format(t0) + "\n")
+    try:
+        rate = _learn_bitrate(args, messages)
+        sys.stderr.write(f"canbench: bitrate {rate.bitrate_bps} bit/s {rate.source}\n")
+    except BitrateUnknown as exc:  # decoding needs no bitrate: say so, and go on
+        sys.stderr.write(f"canbench: note: {exc}\n")
+    _warn(report)
     return EXIT_OK
+
+
+def _learn_bitrate(args: argparse.Namespace, frames: Sequence[can.Message]) -> Bitrate:
+    """The bitrate from --bitrate, the log's metadata, --dbc's (or the shipped DBC's)
+    Baudrate, or the frames; BitrateUnknown when none tells."""
+    db = load_dbc(args.dbc)
+    name = str(args.dbc) if args.dbc is not None else "the shipped DBC"
+    given = getattr(args, "bitrate", None)
+    return learn_bitrate(args.log, frames, given_bps=given, db=db, dbc_name=name)
+
+
+def _warn(report: ReadReport) -> None:
+    """What a reader skipped or where a file stopped, one `canbench: warning:` line each."""
+    for line in report.warnings():
+        sys.stderr.write(f"canbench: warning: {line}\n")
 
 
 def _names(dbc: Path | None) -> dict[tuple[int, bool], str]:
@@ -523,99 +542,121 @@ def _names(dbc: Path | None) -> dict[tuple[int, bool], str]:
     return {(m.frame_id, m.is_extended_frame): m.name for m in db.messages}
 
 
-def _dbc_bitrate(dbc: Path | None) -> int | None:
-    db = load_dbc(dbc)
-    attribute = db.dbc.attributes.get("Baudrate") if db.dbc is not None else None
-    if attribute is not None:  # a bench's DBC carries its wire's bitrate
-        return int(attribute.value)
-    rates = {bus.baudrate for bus in db.buses if bus.baudrate}
-    return rates.pop() if len(rates) == 1 else None
-
-
 def cmd_stats(args: argparse.Namespace, out: TextIO) -> int:
-    bitrate = args.bitrate or _dbc_bitrate(args.dbc) or DEFAULT_BITRATE_BPS
-    stats = log_stats(args.log, bitrate_bps=bitrate, window_s=args.window, pairs=args.pairs)
+    check_outputs({"plot": args.plot}, inputs={"log": args.log})
+    report = ReadReport(args.log)
+    frames = list(read_log(args.log, report))
+    rate = _learn_bitrate(args, frames)
+    stats = compute_stats(
+        frames, bitrate_bps=rate.bitrate_bps, window_s=args.window, pairs=args.pairs
+    )
     names = _names(args.dbc)
-    out.write(format_stats(stats, names) + "\n")
+    out.write(format_stats(stats, names, bitrate_source=rate.source) + "\n")
+    if report.malformed:
+        out.write(f"malformed     {report.malformed} records skipped\n")
+    _warn(report)
     if args.plot is not None:
         from canbench.tools.plots.bus_load import plot_bus_load
 
         try:
-            plot_bus_load(stats, args.plot, names=names)
+            with atomic_output(args.plot) as partial:
+                plot_bus_load(stats, partial, names=names)
         except (OSError, ValueError) as exc:
             raise CliError(f"cannot write plot {args.plot}: {exc}") from None
         out.write(f"plot          {args.plot}\n")
     return EXIT_OK
 
 
+# -- convert -----------------------------------------------------------------------------------
+def cmd_convert(args: argparse.Namespace, out: TextIO) -> int:
+    from canbench.tools.convert import convert_log
+
+    result = convert_log(args.log, args.target)
+    out.write(f"{args.target}  {result.frames} frames from {args.log}\n")
+    _warn(result.read)
+    return EXIT_OK
+
+
 # -- replay ------------------------------------------------------------------------------------
 def cmd_replay(args: argparse.Namespace, out: TextIO) -> int:
+    from canbench.tools.runner import stop_on_signals
+
     if not args.log.is_file():
         raise LogReadError(f"no log file at {args.log}")
+    check_outputs({"log": args.record}, inputs={"log": args.log})
     if args.bridge is not None:
         _check_bridge_available()
+    read_report = ReadReport(args.log)
+    frames = list(read_log(args.log, read_report))
+    bitrate = _learn_bitrate(args, frames)
     world = World()
-    wire = world.wire(args.channel, args.bitrate)
-    replayer = LogReplayer(
-        wire, args.log, spacing="fast" if args.fast else "original", listen_only=args.listen_only
-    )
-    recorder = WireRecorder(wire, args.record) if args.record is not None else None
-    close_bridge = start_bridge(wire, *args.bridge, world) if args.bridge is not None else None
+    wire = world.wire(args.channel, bitrate.bitrate_bps)
     rate = args.realtime or (BRIDGE_REALTIME_RATE if args.bridge is not None else None)
-    wall_start = time.perf_counter()
-    interrupted = None
-    try:
-        report = replayer.start()
-        interrupted = _replay(world, replayer, report, rate)
-    finally:
-        if close_bridge is not None:
-            close_bridge()
-        if recorder is not None:
-            recorder.close()
-    wall_s = time.perf_counter() - wall_start
+    with stop_on_signals(world, then_ignore=True) as received:  # until the log is on disk
+        replayer = LogReplayer(
+            wire, frames, spacing="fast" if args.fast else "original", listen_only=args.listen_only
+        )
+        recorder = WireRecorder(wire, args.record) if args.record is not None else None
+        close_bridge = start_bridge(wire, *args.bridge, world) if args.bridge is not None else None
+        wall_start = time.perf_counter()
+        try:
+            report = replayer.start()
+            _replay(world, replayer, report, rate, received)
+        finally:
+            if close_bridge is not None:
+                close_bridge()
+            if recorder is not None:
+                recorder.close()
+        wall_s = time.perf_counter() - wall_start
+    interrupted = received.get("signal")
     rows = [
+        ("bitrate", f"{bitrate.bitrate_bps} bit/s {bitrate.source}"),
         ("replayed", f"{report.frames_queued} frames ({wire.frames} on the wire)"),
         ("error frames", f"{report.error_frames_skipped} in the log, not sent"),
         ("sim time", f"{world.kernel.now_s:.6f} s"),
         ("wall time", f"{wall_s:.3f} s"),
     ]
+    if not args.fast:
+        rows.append(("late frames", _lateness(report)))
+    if read_report.malformed:
+        rows.append(("malformed", f"{read_report.malformed} records skipped"))
     if recorder is not None:
         rows.append(("log", f"{recorder.path} ({recorder.frames_written} frames)"))
     if interrupted:
         rows.append(("interrupted", f"by {interrupted}"))
     out.write("\n".join(f"{k:<12}  {v}" for k, v in rows) + "\n")
+    for late in report.late:  # each one: the log does not fit this bitrate there
+        can_id = f"{late.arbitration_id:08X}" if late.is_extended else f"{late.arbitration_id:03X}"
+        out.write(f"late  {late.recorded_s:12.6f} s  {can_id:>8}  +{late.late_s * 1e3:.3f} ms\n")
+    _warn(read_report)
     return SIGNAL_EXIT_CODES.get(interrupted or "", EXIT_OK)
 
 
-def _replay(world: World, replayer: LogReplayer, report: Any, rate: float | None) -> str | None:
-    """Run until every frame of the log has left the wire, or a signal; returns its name."""
+def _lateness(report: ReplayReport) -> str:
+    if not report.late:
+        return f"none ({report.frames_on_time} frames ended at their recorded offsets)"
+    worst = max(late.late_s for late in report.late)
+    return f"{len(report.late)} of {report.frames_queued}, up to {worst * 1e3:.3f} ms (below)"
+
+
+def _replay(
+    world: World, replayer: LogReplayer, report: Any, rate: float | None, received: dict[str, str]
+) -> None:
+    """Run until every frame of the log has left the wire, or a signal arrives."""
     kernel = world.kernel
-    received: dict[str, str] = {}
 
     def done() -> bool:
         # the last frame leaves its mailbox at its end of frame
-        return bool(received) or (report.finished and not replayer.controller.pending)
+        return bool(received) or replayer.done
 
-    def on_signal(signum: int, _frame: object) -> None:
-        received["signal"] = signal.Signals(signum).name
-        kernel.request_stop()
-        if world.pacer is not None:
-            world.pacer.stop()
-
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        if rate is not None:
-            pacer = world.pacer = RealtimePacer(kernel, rate, slice_s=REPLAY_SLICE_S / 10)
-            pacer.on_slice = lambda: pacer.stop() if done() else None
-            pacer.run_for(1e9)
-        else:
-            slice_ns = round(REPLAY_SLICE_S * NS_PER_S)
-            while not done() and kernel.next_event_ns() is not None:
-                kernel.run_until_ns(max(kernel.now_ns, kernel.next_event_ns()) + slice_ns, done)
-    finally:
-        for signum, handler in previous.items():
-            signal.signal(signum, handler)
-    return received.get("signal")
+    if rate is not None:
+        pacer = world.pacer = RealtimePacer(kernel, rate, slice_s=REPLAY_SLICE_S / 10)
+        pacer.on_slice = lambda: pacer.stop() if done() else None
+        pacer.run_for(1e9)
+    else:
+        slice_ns = round(REPLAY_SLICE_S * NS_PER_S)
+        while not done() and kernel.next_event_ns() is not None:
+            kernel.run_until_ns(max(kernel.now_ns, kernel.next_event_ns()) + slice_ns, done)
 
 
 # -- entry point -------------------------------------------------------------------------------
