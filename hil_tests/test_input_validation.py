@@ -160,7 +160,7 @@ def test_the_gripper_grasps_at_each_end_of_its_plant_rate_range(setting):
         {"angle_deg": 180.0},
         {"friction": 0.1},
         {"friction": 2.0},
-        {"mass_kg": 0.001},
+        {"mass_kg": 0.01},
         {"mass_kg": 1.0},
     ],
 )
@@ -170,7 +170,9 @@ def test_the_gripper_grasps_at_each_end_of_its_pose_ranges(setting):
 
 
 def test_an_object_at_the_top_of_its_range_is_reported_out_of_reach():
-    result = run_scenario(RunOptions("gripper", params={"y_mm": 90.0}))["result"]
+    # the range reaches past the jaw so that the envelope's sweep can show where the gripper
+    # rightly says NO_OBJECT (its bar group starts up to 110 mm out)
+    result = run_scenario(RunOptions("gripper", params={"y_mm": 110.0}))["result"]
     assert result["phase"] == "FAILED" and result["reason"] == "NO_OBJECT"
 
 

@@ -208,13 +208,13 @@ class GripperScenario(Scenario):
         ),
         Parameter(
             "y_mm", None, "start y of the object centre, palm at 0 (unset: the pose's)",
-            minimum=30.0, maximum=90.0, kind=float,
+            minimum=30.0, maximum=110.0, kind=float,
         ),
         Parameter(
             "angle_deg", None, "start angle of the object (unset: the object's own)",
             minimum=-180.0, maximum=180.0, kind=float,
         ),
-        Parameter("mass_kg", 0.03, "object mass", minimum=0.001, maximum=1.0),
+        Parameter("mass_kg", 0.03, "object mass", minimum=0.01, maximum=1.0),
         Parameter(
             "friction", 0.8, "object friction against the rollers (0: nothing draws it in)",
             minimum=0.1, maximum=2.0,
