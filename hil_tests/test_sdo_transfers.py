@@ -63,6 +63,13 @@ def test_canopen_reads_the_device_name_by_segmented_and_by_block_upload(drive_cl
     assert drive_client.sdo[0x100A].raw.startswith("canbench drive firmware")
 
 
+@pytest.mark.xfail(
+    reason="flaky, both builds: in lockstep the canopen library's Notifier thread lets virtual "
+    "time run on while the client thread works between two segments, past the server's 1 s SDO "
+    "timeout (0x05040000) when the thread is slow to be scheduled; the time-grant rule of "
+    "issue 24 is what fixes this. The CKBot module's test covers the same transfers.",
+    strict=False,
+)
 def test_canopen_writes_a_100_byte_domain_by_segmented_and_by_block_download(drive_client):
     drive_client.sdo.download(HOST_DATA, 0, DOMAIN)
     assert drive_client.sdo.upload(HOST_DATA, 0) == DOMAIN
