@@ -21,7 +21,8 @@ from typing import Any
 
 import can
 
-from canbench.plant.can.bitstream import FrameError, frame_bits
+from canbench.plant.can.bitstream import FrameError
+from canbench.tools.log_reader import message_frame_bits
 
 #: bitrates CAN buses run at (CiA 102 plus the common 83.333k and 800k); inference picks one
 STANDARD_BITRATES_BPS = (
@@ -130,16 +131,7 @@ def _gaps(messages: Sequence[can.Message]) -> list[tuple[float, int]]:
 
 def _bits(msg: can.Message) -> int:
     try:
-        return frame_bits(
-            msg.arbitration_id,
-            bytes(msg.data),
-            is_extended=msg.is_extended_id,
-            is_remote=msg.is_remote_frame,
-            dlc=msg.dlc,
-            is_fd=msg.is_fd,
-            bitrate_switch=msg.bitrate_switch,
-            error_state_indicator=msg.error_state_indicator,
-        ).total_bits
+        return message_frame_bits(msg).total_bits
     except FrameError:
         return 0
 

@@ -34,7 +34,7 @@ from typing import Any
 import can
 from can.io.blf import FILE_HEADER_STRUCT, BLFParseError
 
-from canbench.plant.can.bitstream import FrameError, frame_bits
+from canbench.plant.can.bitstream import FrameBits, FrameError, frame_bits
 
 MAX_LINE_BYTES = 4096  # an FD frame's longest ASC line is under 500 characters
 MAX_PROBLEMS_KEPT = 5  # the first few reasons are shown; the count covers all
@@ -85,6 +85,20 @@ def printable(text: str) -> str:
     return "".join(c if c.isprintable() else f"\\x{ord(c):02x}" for c in text)
 
 
+def message_frame_bits(msg: can.Message) -> FrameBits:
+    """The exact wire bits of a python-can Message (raises FrameError for impossible frames)."""
+    return frame_bits(
+        msg.arbitration_id,
+        msg.data if msg.data is not None else b"",
+        is_extended=bool(msg.is_extended_id),
+        is_remote=bool(msg.is_remote_frame),
+        dlc=msg.dlc,
+        is_fd=bool(msg.is_fd),
+        bitrate_switch=bool(msg.bitrate_switch),
+        error_state_indicator=bool(msg.error_state_indicator),
+    )
+
+
 def frame_problem(msg: can.Message) -> str | None:
     """Why no CAN controller could have sent `msg`, or None: the wire's own frame rules
     (`frame_bits`: identifier range, payload length against DLC, classic or FD)."""
@@ -94,16 +108,7 @@ def frame_problem(msg: can.Message) -> str | None:
     if msg.is_error_frame:
         return None
     try:
-        frame_bits(
-            msg.arbitration_id,
-            msg.data if msg.data is not None else b"",
-            is_extended=bool(msg.is_extended_id),
-            is_remote=bool(msg.is_remote_frame),
-            dlc=msg.dlc,
-            is_fd=bool(msg.is_fd),
-            bitrate_switch=bool(msg.bitrate_switch),
-            error_state_indicator=bool(msg.error_state_indicator),
-        )
+        message_frame_bits(msg)
     except (FrameError, TypeError, ValueError, OverflowError) as exc:
         return str(exc) or type(exc).__name__
     return None

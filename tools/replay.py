@@ -24,11 +24,10 @@ from pathlib import Path
 
 import can
 
-from canbench.plant.can.bitstream import frame_bits
 from canbench.plant.can.controller import CanController
 from canbench.plant.can.wire import CanWire, WireEvent, WireEventKind
 from canbench.plant.kernel import NS_PER_S
-from canbench.tools.log_reader import LogReadError, ReadReport, read_log
+from canbench.tools.log_reader import LogReadError, ReadReport, message_frame_bits, read_log
 
 __all__ = ["LateFrame", "LogReadError", "LogReplayer", "ReplayReport", "read_log"]
 
@@ -134,16 +133,7 @@ class LogReplayer:
 
     # -- original spacing ---------------------------------------------------------------------
     def _frame_ns(self, msg: can.Message) -> int:
-        bits = frame_bits(
-            msg.arbitration_id,
-            bytes(msg.data),
-            is_extended=msg.is_extended_id,
-            is_remote=msg.is_remote_frame,
-            dlc=msg.dlc,
-            is_fd=msg.is_fd,
-            bitrate_switch=msg.bitrate_switch,
-            error_state_indicator=msg.error_state_indicator,
-        )
+        bits = message_frame_bits(msg)
         return bits.duration_ns(self.wire.bitrate_bps, self.wire.data_bitrate_bps)
 
     def _schedule_next(self) -> None:
