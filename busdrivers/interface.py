@@ -9,6 +9,14 @@ Time: in lockstep use (the default) a `recv(timeout)` that finds no frame runs t
 forward until a frame arrives or `timeout` seconds of virtual time have passed; when a real-time
 pacer drives the world from another thread, `recv` waits on the wall clock instead. Inside a
 kernel event (a bench's periodic task polling its bus) `recv` never advances time.
+
+Threads: when more than one thread uses a world's buses (python-can's `Notifier` receives while
+another thread sends, as in the `canopen` library), a free-running lockstep `recv` would race the
+other thread: virtual time would run on, by whole seconds, while that thread works on the frame
+it was just given, and its answer would come late (or after a CiA 301 timeout). There is no way to
+see that the other thread is done, so such a `recv` runs virtual time at most
+`world.threaded_lockstep_rate` times as fast as the wall clock, in short slices with the kernel
+released between them: the other thread's frames go out within a slice of when it acts.
 """
 
 from __future__ import annotations
@@ -29,10 +37,12 @@ from canbench.busdrivers.registry import active_world
 from canbench.plant.can.controller import CanController, acceptance_filters
 from canbench.plant.can.fault_confinement import ErrorState
 from canbench.plant.can.message import Frame, as_message
-from canbench.plant.kernel import NS_PER_S
+from canbench.plant.kernel import MAX_TIME_NS, NS_PER_S
 from canbench.plant.world import World
 
 DEFAULT_RX_QUEUE_SIZE = 65_536
+#: virtual time run at once by a lockstep recv beside other threads (see the module docstring)
+THREADED_SLICE_NS = 1_000_000
 _node_numbers = itertools.count(1)
 #: buses made and not yet shut down: python-can style leak checks (the pytest plugin) read it
 _open_buses: weakref.WeakSet[CanbenchBus] = weakref.WeakSet()
@@ -153,7 +163,18 @@ class CanbenchBus(BusABC):
             return None, True  # firmware polling its FIFO inside a tick
         if self.world.paced:
             return self._wait_wall(timeout), True
+        self._note_thread()
+        if self._threaded():
+            return self._advance_beside_threads(timeout), True
         return self._advance(timeout), True
+
+    def _note_thread(self) -> None:
+        if not self.kernel.in_event:
+            self.world.bus_threads.add(threading.current_thread())
+
+    def _threaded(self) -> bool:
+        """More than one live thread uses this world's buses (a Notifier beside a sender)."""
+        return sum(1 for thread in self.world.bus_threads if thread.is_alive()) > 1
 
     def _advance(self, timeout: float | None) -> can.Message | None:
         """Lockstep: run virtual time until a frame arrives or the timeout passes."""
@@ -166,6 +187,23 @@ class CanbenchBus(BusABC):
             else:
                 end_ns = kernel.now_ns + round(timeout * NS_PER_S)
                 kernel.run_until_ns(end_ns, lambda: bool(self._rx))
+        return self._pop() if self._rx else None
+
+    def _advance_beside_threads(self, timeout: float | None) -> can.Message | None:
+        """Lockstep beside other threads: `_advance`, paced to at most the threaded rate."""
+        kernel = self.kernel
+        rate = self.world.threaded_lockstep_rate
+        start_ns, start_wall = kernel.now_ns, time.perf_counter()
+        end_ns = MAX_TIME_NS if timeout is None else start_ns + round(timeout * NS_PER_S)
+        while not self._rx and kernel.now_ns < end_ns:
+            with kernel.lock:
+                if timeout is None and kernel.next_event_ns() is None:
+                    break  # nothing is left that could send a frame
+                slice_end_ns = min(kernel.now_ns + THREADED_SLICE_NS, end_ns)
+                kernel.run_until_ns(slice_end_ns, lambda: bool(self._rx))
+            due_wall = start_wall + (kernel.now_ns - start_ns) / NS_PER_S / rate
+            ahead_s = due_wall - time.perf_counter()
+            time.sleep(max(ahead_s, 0.0))  # at least a yield: the other threads get the GIL
         return self._pop() if self._rx else None
 
     def _wait_wall(self, timeout: float | None) -> can.Message | None:
@@ -195,6 +233,7 @@ class CanbenchBus(BusABC):
     # -- transmit -----------------------------------------------------------------------------
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._check_open()
+        self._note_thread()
         if msg.is_error_frame:
             raise InvalidFrameError("error frames are produced by the wire, they cannot be sent")
         if msg.is_fd and self._can_protocol is not CanProtocol.CAN_FD:

@@ -436,10 +436,6 @@ def test_the_canopen_library_uses_segmented_and_block_transfers_on_a_module():
     network.connect(interface="canbench", channel="ckbot", bitrate=250_000, world=r.world)
     try:
         node = network.add_node(SERVO_ID, canopen.objectdictionary.ObjectDictionary())
-        # lockstep: the library's Notifier runs virtual time until the next frame, and on a quiet
-        # wire that is the next heartbeat; at 50 ms the client answers well within the server's
-        # 1 s SDO timeout (at 1 s it would race it)
-        node.sdo.download(0x1017, 0, struct.pack("<H", 50))
         name = b"CKBot module (ModLab, simulated)"
         assert node.sdo.upload(0x1008, 0) == name
         with node.sdo.open(0x1008, 0, "rb", block_transfer=True) as stream:

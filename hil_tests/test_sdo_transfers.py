@@ -4,7 +4,7 @@ server can meet, and `canopen`'s own `LocalNode` as the reference where CiA 301 
 
 Raw frames come from a master bus on the device's wire (the `Bench` of test_canopen_device: the
 drive's CANopen layer, polled every millisecond); the library runs in lockstep (its Notifier's
-`recv` runs virtual time).
+`recv` runs virtual time, paced beside the client's thread: see `busdrivers.interface`).
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ import can
 import canopen
 import pytest
 
+from canbench.busdrivers.interface import CanbenchBus
 from canbench.firmware.canopen import cob_id, sdo_abort
 from canbench.firmware.canopen.sdo_crc import crc16_ccitt
 from canbench.firmware.canopen.sdo_server import SDO_SERVER_TIMEOUT_S
@@ -63,13 +64,6 @@ def test_canopen_reads_the_device_name_by_segmented_and_by_block_upload(drive_cl
     assert drive_client.sdo[0x100A].raw.startswith("canbench drive firmware")
 
 
-@pytest.mark.xfail(
-    reason="flaky, both builds: in lockstep the canopen library's Notifier thread lets virtual "
-    "time run on while the client thread works between two segments, past the server's 1 s SDO "
-    "timeout (0x05040000) when the thread is slow to be scheduled; the time-grant rule of "
-    "issue 24 is what fixes this. The CKBot module's test covers the same transfers.",
-    strict=False,
-)
 def test_canopen_writes_a_100_byte_domain_by_segmented_and_by_block_download(drive_client):
     drive_client.sdo.download(HOST_DATA, 0, DOMAIN)
     assert drive_client.sdo.upload(HOST_DATA, 0) == DOMAIN
@@ -78,6 +72,23 @@ def test_canopen_writes_a_100_byte_domain_by_segmented_and_by_block_download(dri
         stream.write(backwards)
     with drive_client.sdo.open(HOST_DATA, 0, "rb", block_transfer=True) as stream:
         assert stream.read() == backwards
+
+
+def test_expedited_sdo_round_trips_beside_the_notifier_take_virtual_milliseconds(drive_client):
+    """The Notifier's lockstep `recv` is paced beside the client's thread: the drive answers each
+    request within its 1 ms poll, and the client's next request follows within milliseconds,
+    not after the seconds a free-running Notifier would let pass."""
+    world = drive_client.network.bus.world
+    with CanbenchBus("can0", world=world, node_name="observer") as observer:
+        for _ in range(20):
+            assert drive_client.sdo[0x1000].raw == 0x00020192
+        frames = list(iter(lambda: observer.recv(0), None))
+    requests = [m.timestamp for m in frames if m.arbitration_id == 0x600 + DRIVE_ID]
+    answers = [m.timestamp for m in frames if m.arbitration_id == 0x580 + DRIVE_ID]
+    assert len(requests) == len(answers) == 20
+    assert max(a - r for r, a in zip(requests, answers, strict=True)) <= 0.005
+    gaps = sorted(r - a for a, r in zip(answers[:-1], requests[1:], strict=True))
+    assert gaps[len(gaps) // 2] <= 0.02
 
 
 @pytest.mark.parametrize(

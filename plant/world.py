@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import threading
+import weakref
 from typing import Final
 
 from canbench.plant.can.wire import CanWire
@@ -10,6 +12,10 @@ from canbench.plant.kernel import Kernel
 from canbench.plant.realtime import RealtimePacer
 
 DEFAULT_BITRATE_BPS: Final = 500_000
+#: virtual seconds per wall second, at most, of a lockstep recv on a world whose buses more than
+#: one thread uses (assumed: the canopen library answers within 0.3 s of wall time, so at 10x a
+#: 1 s CiA 301 SDO timeout still leaves its client 0.1 s of wall time to act)
+THREADED_LOCKSTEP_RATE: Final = 10.0
 
 
 class World:
@@ -19,6 +25,10 @@ class World:
         self.kernel = kernel or Kernel(seed)
         self.wires: dict[str, CanWire] = {}
         self.pacer: RealtimePacer | None = None
+        #: threads that used this world's python-can buses outside its events (the interface
+        #: paces a lockstep recv while more than one of them is alive)
+        self.bus_threads: weakref.WeakSet[threading.Thread] = weakref.WeakSet()
+        self.threaded_lockstep_rate = THREADED_LOCKSTEP_RATE
 
     def wire(
         self,
