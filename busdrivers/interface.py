@@ -169,12 +169,15 @@ class CanbenchBus(BusABC):
         return self._advance(timeout), True
 
     def _note_thread(self) -> None:
+        """The calling thread uses this world's buses (the set is shared: under the lock)."""
         if not self.kernel.in_event:
-            self.world.bus_threads.add(threading.current_thread())
+            with self.kernel.lock:
+                self.world.bus_threads.add(threading.current_thread())
 
     def _threaded(self) -> bool:
         """More than one live thread uses this world's buses (a Notifier beside a sender)."""
-        return sum(1 for thread in self.world.bus_threads if thread.is_alive()) > 1
+        with self.kernel.lock:
+            return sum(1 for thread in self.world.bus_threads if thread.is_alive()) > 1
 
     def _advance(self, timeout: float | None) -> can.Message | None:
         """Lockstep: run virtual time until a frame arrives or the timeout passes."""
