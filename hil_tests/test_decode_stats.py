@@ -136,3 +136,16 @@ def test_the_bus_load_plot_is_written(demo, tmp_path):
     names = {(m.frame_id, m.is_extended_frame): m.name for m in load_dbc().messages}
     out = plot_bus_load(log_stats(path), tmp_path / "load.png", names=names)
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_decode_shows_raw_bytes_units_and_hex_where_the_dbc_says(tmp_path):
+    sdo = _frame(0.0, 0x602, bytes([0x2F, 0x60, 0x60, 0x00, 0x0A, 0, 0, 0]))
+    emcy = _frame(0.001, 0x082, bytes([0x10, 0x73, 0x81, 0x01, 0x00, 0x00, 0x10, 0x00]))
+    path = _write(tmp_path / "sdo.log", [sdo, emcy])
+    request, fault = decode_log(path)
+    text = request.format()
+    assert "602  [8] 2f 60 60 00 0a 00 00 00" in text and "Index=0x6060, Subindex=0" in text
+    assert "ErrorCode=0x7310, ErrorRegister=0x81" in fault.format()
+    assert "TimeMs=16 ms" in fault.format()
+    assert fault.as_json()["signals"]["ErrorCode"] == 0x7310
+    assert fault.as_json()["units"] == {"TimeMs": "ms"}

@@ -7,7 +7,8 @@
     canbench run SCENARIO --from-sweep FILE --trial N [--log FILE] ...
     canbench list
     canbench dbc [BENCH]
-    canbench decode LOG [--dbc FILE] [--absolute]
+    canbench decode LOG [--dbc FILE] [--absolute] [--format text|json]
+    canbench check LOG [--dbc FILE | --bench BENCH] [--tolerance F]
     canbench stats LOG [--bitrate BPS] [--window S] [--pair REQ:RESP]... [--dbc FILE]
                  [--plot FILE.png]
     canbench convert IN OUT
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import math
 import signal
 import sys
@@ -37,6 +39,7 @@ from canbench.plant.kernel import NS_PER_S
 from canbench.plant.realtime import RealtimePacer
 from canbench.plant.world import World
 from canbench.tools.bitrate import Bitrate, BitrateUnknown, learn_bitrate
+from canbench.tools.dbc_checks import DEFAULT_TOLERANCE
 from canbench.tools.decode import DbcError, bench_dbc_path, load_dbc, shipped_dbc_path
 from canbench.tools.log_reader import ReadReport
 from canbench.tools.log_stats import (
@@ -61,7 +64,9 @@ from canbench.tools.sweep.command import (
 )
 
 EXIT_OK = 0
+CHECK_SHOWN = 20  # violations `canbench check` prints whole
 EXIT_USAGE = 2  # argparse's code for bad usage; used for every error a user can cause
+EXIT_VIOLATIONS = 1  # `canbench check`: the log breaks its DBC (a linter's convention)
 EXIT_SIGINT = 128 + signal.SIGINT  # 130, the shell's convention
 EXIT_SIGTERM = 128 + signal.SIGTERM  # 143
 SIGNAL_EXIT_CODES = {"SIGINT": EXIT_SIGINT, "SIGTERM": EXIT_SIGTERM}
@@ -110,6 +115,16 @@ def _positive_float(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
     if not (value > 0 and math.isfinite(value)):
         raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def _fraction(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not 0 <= value < 1:
+        raise argparse.ArgumentTypeError(f"expected a fraction in [0, 1), got {text!r}")
     return value
 
 
@@ -202,7 +217,24 @@ def build_parser() -> argparse.ArgumentParser:
     decode.add_argument(
         "--absolute", action="store_true", help="log timestamps, not seconds from the first frame"
     )
+    decode.add_argument(
+        "--format", choices=("text", "json"), default="text",
+        help="text: candump's columns and the decoded message; json: one object per line",
+    )  # fmt: skip
     decode.set_defaults(handler=cmd_decode)
+
+    check = commands.add_parser(
+        "check", help="check a log against a DBC: cycle times, stopped messages, ids, ranges"
+    )
+    check.add_argument("log", type=Path, metavar="LOG")
+    source = check.add_mutually_exclusive_group()
+    source.add_argument("--dbc", type=Path, metavar="FILE", help="the DBC to check against")
+    source.add_argument("--bench", metavar="BENCH", help="a bench's shipped DBC (cycle times)")
+    check.add_argument(
+        "--tolerance", type=_fraction, default=DEFAULT_TOLERANCE, metavar="F",
+        help=f"relative cycle-time tolerance ({DEFAULT_TOLERANCE})",
+    )  # fmt: skip
+    check.set_defaults(handler=cmd_check)
 
     stats = commands.add_parser("stats", help="bus load, rates and latency of a log")
     stats.add_argument("log", type=Path, metavar="LOG")
@@ -466,17 +498,22 @@ def _number(value: float) -> str:
     return str(int(value)) if float(value).is_integer() else f"{value:g}"
 
 
-def cmd_dbc(args: argparse.Namespace, out: TextIO) -> int:
-    if args.bench is None:
+def _shipped_dbc(bench: str | None) -> Path:
+    """The catalogue DBC, or one bench's; a clear error for an unknown bench."""
+    if bench is None:
         path = shipped_dbc_path()
     else:
         known = scenario_names()
-        if args.bench not in known:
-            raise DbcError(f"no bench {args.bench!r} (benches: {', '.join(known)})")
-        path = bench_dbc_path(args.bench)
+        if bench not in known:
+            raise DbcError(f"no bench {bench!r} (benches: {', '.join(known)})")
+        path = bench_dbc_path(bench)
     if not path.is_file():
         raise DbcError(f"the shipped DBC is missing at {path}")
-    out.write(f"{path}\n")
+    return path
+
+
+def cmd_dbc(args: argparse.Namespace, out: TextIO) -> int:
+    out.write(f"{_shipped_dbc(args.bench)}\n")
     return EXIT_OK
 
 
@@ -510,6 +547,9 @@ def cmd_decode(args: argparse.Namespace, out: TextIO) -> int:
     db = load_dbc(args.dbc)
     messages = list(read_log(args.log, report))
     for frame in decode_messages(db, messages):
+        if args.format == "json":
+            out.write(json.dumps(frame.as_json(), allow_nan=False) + "\n")
+            continue
         if t0 is None:
             t0 = frame.timestamp_s
         out.write(frame.format(t0) + "\n")
@@ -520,6 +560,27 @@ def cmd_decode(args: argparse.Namespace, out: TextIO) -> int:
         sys.stderr.write(f"canbench: note: {exc}\n")
     _warn(report)
     return EXIT_OK
+
+
+def cmd_check(args: argparse.Namespace, out: TextIO) -> int:
+    """Exit 0 when the log keeps its DBC, 1 with the violations listed (first 20)."""
+    from canbench.tools.dbc_checks import DbcChecks
+
+    dbc = args.dbc if args.bench is None else _shipped_dbc(args.bench)
+    report = ReadReport(args.log)
+    checks = DbcChecks(load_dbc(dbc), tolerance=args.tolerance)
+    end_s = 0.0
+    for msg in read_log(args.log, report):
+        checks.feed(msg)
+        end_s = max(end_s, msg.timestamp)
+    violations = checks.finish(end_s)
+    for violation in violations[:CHECK_SHOWN]:
+        out.write(violation.describe() + "\n")
+    if checks.count > CHECK_SHOWN:
+        out.write(f"... {checks.count - CHECK_SHOWN} more\n")
+    out.write(f"{checks.frames} frames, {checks.count} violation(s)\n")
+    _warn(report)
+    return EXIT_VIOLATIONS if checks.count else EXIT_OK
 
 
 def _learn_bitrate(args: argparse.Namespace, frames: Sequence[can.Message]) -> Bitrate:

@@ -8,7 +8,7 @@ message, is shown raw with the reason, never dropped.
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 from importlib import resources
 from pathlib import Path
@@ -23,6 +23,10 @@ from canbench.tools.log_reader import ReadReport, read_log
 DBC_PACKAGE = "canbench.firmware"
 DBC_NAME = "canbench.dbc"
 MIN_LENGTH_ATTRIBUTE = "CanbenchMinLength"  # written by tools/dbc_generate.py
+#: a signal attribute of the shipped DBCs: how a person reads the value (an index, a code)
+DISPLAY_ATTRIBUTE = "CanbenchDisplay"
+HEX_DISPLAY = "Hex"
+DISPLAYS = ("Decimal", HEX_DISPLAY)
 
 
 class DbcError(ValueError):
@@ -67,6 +71,9 @@ def find_message(db: Database, arbitration_id: int, is_extended: bool) -> Messag
     return message if message.is_extended_frame == is_extended else None
 
 
+RAW_WIDTH = 27  # "[8] " and eight bytes in hex: the column the decoded message follows
+
+
 @dataclass(frozen=True, slots=True)
 class DecodedFrame:
     """One frame of a log with its DBC meaning (or the reason it has none)."""
@@ -78,32 +85,64 @@ class DecodedFrame:
     is_error: bool
     is_remote: bool
     data: bytes
+    dlc: int = 0
     message_name: str | None = None
     signals: dict[str, Any] | None = None
     problem: str | None = None
+    #: per signal: its DBC unit, and how many hex digits it shows with (the DBC marks indexes,
+    #: codes and bit fields with the CanbenchDisplay attribute)
+    units: dict[str, str] = field(default_factory=dict)
+    hex_digits: dict[str, int] = field(default_factory=dict)
 
     def id_text(self) -> str:
         return f"{self.arbitration_id:08X}" if self.is_extended else f"{self.arbitration_id:03X}"
 
+    def raw_text(self) -> str:
+        return f"[{self.dlc}] {self.data.hex(' ')}".rstrip()
+
+    def value_text(self, name: str) -> str:
+        """A signal as a person reads it: hex for an index or code, with its unit."""
+        value = self.signals[name] if self.signals else None
+        digits = self.hex_digits.get(name)
+        if digits is not None and isinstance(value, int):
+            text = f"0x{value:0{digits}X}"
+        elif isinstance(value, float):
+            text = f"{value:.6g}"
+        else:
+            text = str(value)
+        unit = self.units.get(name) if isinstance(value, int | float) else None
+        return f"{text} {unit}" if unit else text
+
     def format(self, t0_s: float = 0.0) -> str:
+        """candump's columns (time, channel, id, [DLC] bytes), then the DBC's meaning."""
         head = f"{self.timestamp_s - t0_s:12.6f}  {self.channel:<6} {self.id_text():>8}"
         if self.is_error:
             return f"{head}  ERRORFRAME {self.data.hex(' ')}"
-        raw = f"[{len(self.data)}] {self.data.hex(' ')}".rstrip()
         if self.is_remote:
             name = self.message_name or "remote"
-            return f"{head}  {name} (remote request)"
+            return f"{head}  [{self.dlc}] {name} (remote request)"
         if self.signals is None:
             note = f"  ({self.problem})" if self.problem else ""
-            return f"{head}  {raw}{note}"
-        values = ", ".join(f"{k}={_value_text(v)}" for k, v in self.signals.items())
-        return f"{head}  {self.message_name}({values})"
+            return f"{head}  {self.raw_text()}{note}"
+        values = ", ".join(f"{name}={self.value_text(name)}" for name in self.signals)
+        return f"{head}  {self.raw_text():<{RAW_WIDTH}}  {self.message_name}({values})"
 
-
-def _value_text(value: Any) -> str:
-    if isinstance(value, float):
-        return f"{value:.6g}"
-    return str(value)
+    def as_json(self) -> dict[str, Any]:
+        """A JSON object for scripts (`canbench decode --format json`, one per line)."""
+        return {
+            "timestamp_s": self.timestamp_s,
+            "channel": self.channel,
+            "id": self.arbitration_id,
+            "extended": self.is_extended,
+            "error": self.is_error,
+            "remote": self.is_remote,
+            "dlc": self.dlc,
+            "data": self.data.hex(),
+            "message": self.message_name,
+            "signals": self.signals,
+            "units": {k: v for k, v in self.units.items() if v},
+            "problem": self.problem,
+        }
 
 
 def decode_frame(db: Database, msg: can.Message) -> DecodedFrame:
@@ -116,6 +155,7 @@ def decode_frame(db: Database, msg: can.Message) -> DecodedFrame:
         "is_error": msg.is_error_frame,
         "is_remote": msg.is_remote_frame,
         "data": bytes(msg.data),
+        "dlc": msg.dlc,
     }
     if msg.is_error_frame:
         return DecodedFrame(**base)
@@ -127,16 +167,30 @@ def decode_frame(db: Database, msg: can.Message) -> DecodedFrame:
     data = bytes(msg.data)
     try:
         signals = message.decode(
-            data, decode_choices=True, scaling=True, allow_truncated=_may_be_short(message, data)
+            data, decode_choices=True, scaling=True, allow_truncated=may_be_short(message, data)
         )
     except Exception as exc:  # cantools.DecodeError and struct/bitstruct errors alike
         return DecodedFrame(**base, message_name=message.name, problem=f"{message.name}: {exc}")
     return DecodedFrame(
-        **base, message_name=message.name, signals={k: _plain(v) for k, v in signals.items()}
+        **base,
+        message_name=message.name,
+        signals={k: _plain(v) for k, v in signals.items()},
+        units={signal.name: signal.unit or "" for signal in message.signals},
+        hex_digits=_hex_digits(message),
     )
 
 
-def _may_be_short(message: Message, data: bytes) -> bool:
+def _hex_digits(message: Message) -> dict[str, int]:
+    """The signals the DBC marks for hex display, with the digits their length needs."""
+    digits = {}
+    for signal in message.signals:
+        attribute = signal.dbc.attributes.get(DISPLAY_ATTRIBUTE) if signal.dbc else None
+        if attribute is not None and DISPLAYS[int(attribute.value)] == HEX_DISPLAY:
+            digits[signal.name] = (signal.length + 3) // 4
+    return digits
+
+
+def may_be_short(message: Message, data: bytes) -> bool:
     """A frame shorter than its message is whole if the DBC says a sender sends it that short
     (the `CanbenchMinLength` attribute: a drive's 1-byte heartbeat on the CKBot 3-byte layout);
     it then carries the leading signals only. Any other short frame is malformed."""
