@@ -1,7 +1,8 @@
 """The canbench pytest plugin: fixtures and virtual-time assertions for HIL-style benches.
 
 Installed through the `pytest11` entry point, so any project with canbench installed gets the
-fixtures (`canbench_world`, `canbench_log`, `canbench_bench`, `canbench_faults`), the marker
+fixtures (`canbench_world`, `canbench_log`, `canbench_bench`, `canbench_faults`,
+`canbench_checks`), the marker
 `@pytest.mark.canbench_bench(name, **params)` and the leak check. The helpers are imported:
 
     from canbench.pytest_plugin import expect_frame, expect_signal
@@ -12,9 +13,11 @@ from canbench.pytest_plugin.expect import expect_frame, expect_signal
 from canbench.pytest_plugin.plugin import (
     BenchFactory,
     CanbenchBusLeakWarning,
+    ChecksFactory,
     WireLogs,
     _canbench_bus_leak_check,
     canbench_bench,
+    canbench_checks,
     canbench_faults,
     canbench_log,
     canbench_world,
@@ -22,6 +25,7 @@ from canbench.pytest_plugin.plugin import (
     pytest_collection_modifyitems,
     pytest_configure,
     pytest_report_header,
+    pytest_runtest_call,
     pytest_runtest_makereport,
 )
 
@@ -29,10 +33,12 @@ __all__ = [
     "Bench",
     "BenchFactory",
     "CanbenchBusLeakWarning",
+    "ChecksFactory",
     "FaultKit",
     "WireLogs",
     "_canbench_bus_leak_check",
     "canbench_bench",
+    "canbench_checks",
     "canbench_faults",
     "canbench_log",
     "canbench_world",
@@ -42,5 +48,6 @@ __all__ = [
     "pytest_collection_modifyitems",
     "pytest_configure",
     "pytest_report_header",
+    "pytest_runtest_call",
     "pytest_runtest_makereport",
 ]

@@ -8,6 +8,10 @@ Fixtures
     canbench_bench   factory `canbench_bench(name=None, *, seed=None, record=True, **params)`
                      -> Bench; the name and parameters default to the test's marker
     canbench_faults  FaultKit of the test's bench (the last one built, else the marker's)
+    canbench_checks  `canbench_checks(bench=None, *, wire=None, dbc=None, tolerance=0.1,
+                     ignore=(), periods_s=None) -> WireChecks`: the bench's wire checked
+                     against its DBC (cycle times, stopped messages, unknown ids, ranges)
+                     while the test runs; the test fails with the first violation
 
 Marker
     @pytest.mark.canbench_bench("gripper", seed=3, **params): which bench a test runs on;
@@ -33,6 +37,8 @@ from canbench.busdrivers.registry import use_world
 from canbench.plant.can.wire import CanWire
 from canbench.plant.world import World
 from canbench.pytest_plugin.bench import Bench, FaultKit
+from canbench.tools.dbc_checks import WireChecks
+from canbench.tools.decode import DbcError, bench_dbc_path, load_dbc
 from canbench.tools.recorder import WireRecorder
 from canbench.tools.scenarios import SCENARIOS, scenario_names
 
@@ -41,6 +47,7 @@ LEAK_MODES = ("warn", "fail", "ignore")
 LOG_SECTION = "canbench wire logs"
 _REPORTS = pytest.StashKey[dict[str, pytest.TestReport]]()
 _LOGS = pytest.StashKey[list[Path]]()
+_CHECKS = pytest.StashKey[list[WireChecks]]()
 
 
 class CanbenchBusLeakWarning(UserWarning):
@@ -125,6 +132,18 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo) -> Any:
     if report.failed and logs:
         report.sections.append((LOG_SECTION, "\n".join(str(path) for path in logs)))
     return report
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_call(item: pytest.Item) -> Any:
+    """After the test's body: its DBC checks, so a violation fails the test itself."""
+    result = yield
+    violations = [v for checks in item.stash.get(_CHECKS, []) for v in checks.finish()]
+    if violations:
+        first = min(violations, key=lambda v: v.time_s)
+        more = f" (and {len(violations) - 1} more)" if len(violations) > 1 else ""
+        pytest.fail(f"canbench_checks: {first.describe()}{more}", pytrace=False)
+    return result
 
 
 def _failed(item: pytest.Item) -> bool:
@@ -256,6 +275,46 @@ def canbench_faults(canbench_bench: BenchFactory) -> FaultKit:
     """Faults of the test's bench: `.drop/.corrupt/.delay(...)`, `.wire`, `.fault_targets()`,
     `.node(name)`, `.sensor(name)`, `.inject(spec)`."""
     return FaultKit(lambda: canbench_bench.current)
+
+
+class ChecksFactory:
+    """The `canbench_checks` fixture: `canbench_checks(bench=None, *, wire=None, dbc=None,
+    **options) -> WireChecks`. The bench defaults to the test's (`canbench_bench.current`), the
+    wire to its primary one, the DBC to the bench's shipped DBC (`canbench dbc BENCH`); options
+    are `DbcChecks`'s: `tolerance` (relative, 0.1), `ignore` (message names or ids) and
+    `periods_s` (message name -> period, for a bench run with other rates than its DBC's)."""
+
+    def __init__(self, item: pytest.Item, benches: BenchFactory) -> None:
+        self._item = item
+        self._benches = benches
+        item.stash[_CHECKS] = []
+
+    def __call__(
+        self,
+        bench: Bench | None = None,
+        *,
+        wire: CanWire | None = None,
+        dbc: str | Path | None = None,
+        **options: Any,
+    ) -> WireChecks:
+        bench = bench if bench is not None else self._benches.current
+        wire = wire if wire is not None else bench.wire
+        try:
+            db = load_dbc(dbc if dbc is not None else bench_dbc_path(bench.name))
+        except DbcError as exc:
+            raise pytest.UsageError(f"canbench_checks: {exc} (give dbc=...)") from None
+        checks = WireChecks(wire, db, **options)
+        self._item.stash[_CHECKS].append(checks)
+        return checks
+
+
+@pytest.fixture
+def canbench_checks(request: pytest.FixtureRequest, canbench_bench: BenchFactory) -> ChecksFactory:
+    """`canbench_checks(bench=None, *, wire=None, dbc=None, tolerance=0.1, ignore=(),
+    periods_s=None) -> WireChecks`: checks the wire against its DBC while the test runs (cycle
+    times from GenMsgCycleTime, stopped messages, unknown ids, signals out of range); the test
+    fails with the first violation, its time and the frames around it."""
+    return ChecksFactory(request.node, canbench_bench)
 
 
 @pytest.fixture(autouse=True)
