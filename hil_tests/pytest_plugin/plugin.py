@@ -265,6 +265,9 @@ class BenchFactory:
 def canbench_bench(
     request: pytest.FixtureRequest, canbench_log: WireLogs
 ) -> Iterator[BenchFactory]:
+    """`canbench_bench(name=None, *, seed=None, record=True, **params) -> Bench`: a shipped
+    bench (`canbench list`) on a fresh world, its wire recorded; name and parameters default to
+    the test's `@pytest.mark.canbench_bench(...)`; closed after the test."""
     factory = BenchFactory(request, canbench_log)
     yield factory
     factory.close()
@@ -319,6 +322,8 @@ def canbench_checks(request: pytest.FixtureRequest, canbench_bench: BenchFactory
 
 @pytest.fixture(autouse=True)
 def _canbench_bus_leak_check(request: pytest.FixtureRequest) -> Iterator[None]:
+    """Every test: CanbenchBus objects it opened and did not shut down are reported
+    (`--canbench-bus-leaks=warn|fail|ignore`) and shut down."""
     mode = request.config.getoption("canbench_bus_leaks")
     before = {id(bus) for bus in open_buses()}
     yield
