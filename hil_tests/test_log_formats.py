@@ -9,6 +9,7 @@ import can
 import pytest
 
 from canbench.tools.cli import main
+from canbench.tools.log_reader import read_log
 from canbench.tools.pcapng import PcapngReader
 from canbench.tools.runner import RunOptions, run_scenario
 
@@ -149,3 +150,22 @@ def test_convert_refuses_bad_targets_in_one_line(logs, tmp_path, capsys, name, w
     assert main(["convert", str(paths[".log"]), str(target)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and words in err[0]
+
+
+KEEPS_ERROR_CLASS = (".blf", ".csv", ".db", ".pcapng")  # python-can's .log/.asc keep the instant
+
+
+@pytest.mark.parametrize("suffix", FORMATS)
+def test_canbench_reads_the_same_absolute_instants_and_error_frames_from_every_format(logs, suffix):
+    paths, _ = logs
+    reference = list(read_log(paths[".blf"]))
+    messages = list(read_log(paths[suffix]))
+    if suffix in NO_ERROR_FRAMES:
+        reference = [m for m in reference if not m.is_error_frame]
+    assert [m.timestamp for m in messages] == pytest.approx(
+        [m.timestamp for m in reference], abs=STAMP_RESOLUTION_S
+    )
+    errors = [m for m in messages if m.is_error_frame]
+    if suffix in KEEPS_ERROR_CLASS:
+        keys = [(e.arbitration_id, bytes(e.data)) for e in reference if e.is_error_frame]
+        assert [(m.arbitration_id, bytes(m.data)) for m in errors] == keys

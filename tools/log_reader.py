@@ -28,6 +28,7 @@ import zlib
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -235,6 +236,20 @@ class LineSource:
         """python-can closes its file when done; the stream is closed by `_text_messages`."""
 
 
+def _start_s(reader: Any) -> float:
+    """The absolute instant a text log's stamps count from: an ASC file's `date` (which has no
+    time zone; canbench writes it in UTC, see `recorder.EpochAscWriter`, and reads it so);
+    the other text formats stamp absolute instants themselves."""
+    date = getattr(reader, "date", None) if isinstance(reader, can.ASCReader) else None
+    if not date:
+        return 0.0
+    try:
+        local_s = reader._datetime_to_timestamp(date)  # python-can's parser, local time
+    except ValueError:
+        return 0.0
+    return datetime.fromtimestamp(local_s).replace(tzinfo=UTC).timestamp()
+
+
 def _text_messages(
     path: Path, compressed: bool, reader_class: type, report: ReadReport
 ) -> Iterator[can.Message]:
@@ -244,10 +259,15 @@ def _text_messages(
         while True:
             where = lines.line_number
             try:
-                for msg in reader_class(lines):
+                reader = reader_class(lines)
+                start_s: float | None = None
+                for msg in reader:
                     if lines.in_header:  # the header ends before the first frame's line
                         lines.in_header = False
                         lines.header.pop()
+                    if start_s is None:
+                        start_s = _start_s(reader)
+                    msg.timestamp += start_s
                     yield msg
                 break
             except READ_ERRORS as exc:

@@ -52,8 +52,9 @@ def _block(block_type: int, body: bytes) -> bytes:
 def socketcan_frame(msg: can.Message) -> bytes:
     """The Linux `struct can_frame` / `canfd_frame` of a message (error frames included)."""
     data = bytes(msg.data or b"")
-    if msg.is_error_frame:
-        return SOCKETCAN_HEADER.pack(CAN_ERR_FLAG, 8, 0, 0, 0) + data[:8].ljust(8, b"\0")
+    if msg.is_error_frame:  # the error class bits (SocketCAN's) stay in the id
+        can_id = CAN_ERR_FLAG | (msg.arbitration_id & CAN_EFF_MASK)
+        return SOCKETCAN_HEADER.pack(can_id, 8, 0, 0, 0) + data[:8].ljust(8, b"\0")
     can_id = msg.arbitration_id & (CAN_EFF_MASK if msg.is_extended_id else CAN_SFF_MASK)
     can_id |= CAN_EFF_FLAG if msg.is_extended_id else 0
     if msg.is_remote_frame:
@@ -80,7 +81,7 @@ def message_of(packet: bytes, timestamp: float, channel: str | None) -> can.Mess
     error = bool(can_id & CAN_ERR_FLAG)
     return can.Message(
         timestamp=timestamp,
-        arbitration_id=0 if error else can_id & (CAN_EFF_MASK if extended else CAN_SFF_MASK),
+        arbitration_id=can_id & (CAN_EFF_MASK if extended or error else CAN_SFF_MASK),
         is_extended_id=extended,
         is_remote_frame=remote,
         is_error_frame=error,
