@@ -169,3 +169,18 @@ def test_canbench_reads_the_same_absolute_instants_and_error_frames_from_every_f
     if suffix in KEEPS_ERROR_CLASS:
         keys = [(e.arbitration_id, bytes(e.data)) for e in reference if e.is_error_frame]
         assert [(m.arbitration_id, bytes(m.data)) for m in errors] == keys
+
+
+def test_mf4_through_the_extra_holds_the_same_run(tmp_path, logs):
+    """`pip install 'canbench[mf4]'` (asammdf): the same frames, error frames and instants."""
+    pytest.importorskip("asammdf", reason="the mf4 extra (asammdf) is not installed")
+    paths, bus = logs
+    path = tmp_path / "run.mf4"
+    run_scenario(RunOptions("demo", 0.3, log_path=path, **RUN))
+    reference = list(read_log(paths[".blf"]))
+    messages = list(read_log(path))
+    assert [frame_key(m) for m in messages] == [frame_key(m) for m in reference]
+    assert sum(m.is_error_frame for m in messages) == bus["error_frames"]
+    assert [m.timestamp for m in messages] == pytest.approx(
+        [m.timestamp for m in reference], abs=STAMP_RESOLUTION_S
+    )

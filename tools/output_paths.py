@@ -21,7 +21,8 @@ from canbench.tools.output_files import is_special
 #: a `.gz` log compresses one of these text formats (python-can's `Logger` refuses the others)
 GZIP_FORMATS = (".asc", ".csv", ".log", ".trc", ".txt")
 #: formats python-can writes only with an optional package installed
-OPTIONAL_FORMAT_PACKAGES = {".mf4": "asammdf"}
+#: suffix -> (the package python-can needs for it, the canbench extra that brings it)
+OPTIONAL_FORMAT_PACKAGES = {".mf4": ("asammdf", "mf4")}
 
 
 class OutputPathError(ValueError):
@@ -49,9 +50,12 @@ def log_format_problem(path: Path) -> str | None:
     if suffix not in formats:
         known = ", ".join(formats)
         return f"unknown log format {suffix or '(no extension)'!r} (use one of {known})"
-    package = OPTIONAL_FORMAT_PACKAGES.get(suffix)
+    package, extra = OPTIONAL_FORMAT_PACKAGES.get(suffix, (None, None))
     if package is not None and find_spec(package) is None:
-        return f"the {suffix} format needs the {package} package, which is not installed"
+        return (
+            f"the {suffix} format needs the {package} package, which is not installed "
+            f"(pip install 'canbench[{extra}]')"
+        )
     return None
 
 
