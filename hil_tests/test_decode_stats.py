@@ -1,9 +1,12 @@
 """Decoding logs with the DBC, and what a log's statistics say about the bus that made it."""
 
+import io
+
 import can
 import pytest
 
 from canbench.plant.can.bitstream import frame_bits
+from canbench.tools.cli import main
 from canbench.tools.decode import decode_log, load_dbc
 from canbench.tools.log_stats import compute_stats, log_stats
 from canbench.tools.plots.bus_load import plot_bus_load
@@ -149,3 +152,11 @@ def test_decode_shows_raw_bytes_units_and_hex_where_the_dbc_says(tmp_path):
     assert "TimeMs=16 ms" in fault.format()
     assert fault.as_json()["signals"]["ErrorCode"] == 0x7310
     assert fault.as_json()["units"] == {"TimeMs": "ms"}
+
+
+def test_decode_names_numbered_channels_after_the_runs_wire(tmp_path):
+    log = tmp_path / "run.blf"
+    run_scenario(RunOptions("demo", 0.05, log_path=log))
+    out = io.StringIO()
+    assert main(["decode", str(log)], out=out) == 0
+    assert {line.split()[1] for line in out.getvalue().splitlines()} == {"can0"}

@@ -38,7 +38,7 @@ import can
 from canbench.plant.kernel import NS_PER_S
 from canbench.plant.realtime import RealtimePacer
 from canbench.plant.world import World
-from canbench.tools.bitrate import Bitrate, BitrateUnknown, learn_bitrate
+from canbench.tools.bitrate import Bitrate, BitrateUnknown, learn_bitrate, read_sidecar
 from canbench.tools.dbc_checks import DEFAULT_TOLERANCE
 from canbench.tools.decode import DbcError, bench_dbc_path, load_dbc, shipped_dbc_path
 from canbench.tools.log_reader import ReadReport
@@ -546,6 +546,7 @@ def cmd_decode(args: argparse.Namespace, out: TextIO) -> int:
     report = ReadReport(args.log)
     db = load_dbc(args.dbc)
     messages = list(read_log(args.log, report))
+    _name_channels(args.log, messages)
     for frame in decode_messages(db, messages):
         if args.format == "json":
             out.write(json.dumps(frame.as_json(), allow_nan=False) + "\n")
@@ -581,6 +582,16 @@ def cmd_check(args: argparse.Namespace, out: TextIO) -> int:
     out.write(f"{checks.frames} frames, {checks.count} violation(s)\n")
     _warn(report)
     return EXIT_VIOLATIONS if checks.count else EXIT_OK
+
+
+def _name_channels(log: Path, messages: Sequence[can.Message]) -> None:
+    """ASC and BLF number their channels: name them as the run's sidecar does (its wire)."""
+    meta = read_sidecar(log)
+    name = meta.get("channel") if meta else None
+    if isinstance(name, str):
+        for msg in messages:
+            if not isinstance(msg.channel, str):
+                msg.channel = name
 
 
 def _learn_bitrate(args: argparse.Namespace, frames: Sequence[can.Message]) -> Bitrate:

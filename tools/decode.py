@@ -95,7 +95,10 @@ class DecodedFrame:
     hex_digits: dict[str, int] = field(default_factory=dict)
 
     def id_text(self) -> str:
-        return f"{self.arbitration_id:08X}" if self.is_extended else f"{self.arbitration_id:03X}"
+        """candump's: 3 hex digits, 8 for an extended id (an error frame's is its class)."""
+        if self.is_extended and not self.is_error:
+            return f"{self.arbitration_id:08X}"
+        return f"{self.arbitration_id:03X}"
 
     def raw_text(self) -> str:
         return f"[{self.dlc}] {self.data.hex(' ')}".rstrip()
