@@ -17,9 +17,8 @@ from canbench.busdrivers.registry import use_world
 from canbench.plant.can.fault_confinement import ErrorState
 from canbench.plant.can.wire import WireEventKind
 from canbench.plant.world import World
+from canbench.tools.benches import gripper
 from canbench.tools.fault_spec import apply_faults
-
-gripper = pytest.importorskip("canbench.tools.benches.gripper", reason="gripper bench")
 
 EMCY_BASE = 0x080
 EMCY_SENSOR = 0x7300

@@ -28,9 +28,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from canbench.firmware.drive import node as drive_node
+from canbench.firmware.supervisor import app as supervisor_app
+from canbench.firmware.supervisor import host_interface as host
 from canbench.plant.can.controller import CanController
 from canbench.plant.can.wire import CanWire, WireEventKind
 from canbench.plant.world import World
+from canbench.tools.benches import ckbot_modules as benches
 
 FRAMES_PER_NODE = 10_000
 EXAMPLES = 100
@@ -108,8 +112,6 @@ def _track_apps(mcu: Any) -> list[Any]:
 
 
 def ckbot_servo() -> FuzzTarget:
-    pytest.importorskip("canbench.firmware.ckbot.module_app", reason="CKBot firmware not landed")
-    benches = pytest.importorskip("canbench.tools.benches.ckbot_modules")
     from canbench.plant.ckbot.servo_module import ServoModule, load_servo_params
 
     world = World(seed=1)
@@ -121,8 +123,6 @@ def ckbot_servo() -> FuzzTarget:
 
 
 def ckbot_wheel() -> FuzzTarget:
-    pytest.importorskip("canbench.firmware.ckbot.module_app", reason="CKBot firmware not landed")
-    benches = pytest.importorskip("canbench.tools.benches.ckbot_modules")
     from canbench.plant.ckbot.wheel_module import WheelModule, load_wheel_params
 
     world = World(seed=1)
@@ -143,18 +143,17 @@ def gripper_drive(instance: str) -> Callable[[], FuzzTarget]:
     """A DD drive on quiet pins: zero current, a mid-stroke pot, a still encoder."""
 
     def build() -> FuzzTarget:
-        node = pytest.importorskip("canbench.firmware.drive.node", reason="drive not landed")
         from canbench.firmware.drive.config import load_drive_config
 
         config = load_drive_config(instance)
         world = World(seed=1)
-        pins = node.DrivePins(
+        pins = drive_node.DrivePins(
             motor_volts=lambda volts: None,
             current_sense_v=lambda: config.current_sense_offset_v,
             pot_v=lambda: 0.5 * config.pot_supply_v,
             encoder_edges=lambda: 0,
         )
-        mcu = node.build_drive(world, instance, pins)
+        mcu = drive_node.build_drive(world, instance, pins)
         target = FuzzTarget(world, world.wire("can0"), mcu, config.node_id, [], True)
         target.apps = _track_apps(mcu)
         return target
@@ -165,12 +164,10 @@ def gripper_drive(instance: str) -> Callable[[], FuzzTarget]:
 def supervisor() -> FuzzTarget:
     """The grasp supervisor alone: what it hears is its drives' PDOs, heartbeats and EMCYs
     (node ids 1..3), NMT, and the host's command frame."""
-    app = pytest.importorskip("canbench.firmware.supervisor.app", reason="supervisor not landed")
-    host = pytest.importorskip("canbench.firmware.supervisor.host_interface")
     from canbench.firmware.runtime.mcu import Mcu
 
     world = World(seed=1)
-    mcu = Mcu(world, "supervisor", app.supervisor_factory())
+    mcu = Mcu(world, "supervisor", supervisor_app.supervisor_factory())
     drives = (1, 2, 3)
     focus = [NMT_ID, host.GRIPPER_COMMAND_ID]
     focus += [base + n for n in drives for base in (0x080, 0x180, 0x280, 0x580, 0x700)]

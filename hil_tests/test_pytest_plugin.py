@@ -128,10 +128,10 @@ def test_without_a_bench():
 """
 
 
-def test_a_bench_that_is_not_registered_is_skipped_with_its_name(pytester):
+def test_a_bench_that_is_not_registered_is_an_error_with_its_name(pytester):
     pytester.makepyfile(test_marked=MARKED)
-    result = pytester.runpytest("-p", "no:cacheprovider", "-rs")
-    result.assert_outcomes(passed=2, skipped=1)
+    result = pytester.runpytest("-p", "no:cacheprovider")
+    result.assert_outcomes(passed=2, errors=1)
     result.stdout.fnmatch_lines(["*bench 'no_such_bench' is not registered*"])
 
 

@@ -14,8 +14,11 @@ from typing import Any
 import pytest
 
 from canbench.busdrivers.interface import CanbenchBus
+from canbench.firmware.drive import node as drive_node
 from canbench.plant.can.fault_confinement import RECOVERY_SEQUENCE_BITS, RECOVERY_SEQUENCES
 from canbench.plant.world import World
+from canbench.tools.benches import ckbot_modules as benches
+from canbench.tools.benches import gripper
 from canbench.tools.fault_spec import FaultInjector
 
 HEARTBEAT_BASE = 0x700
@@ -57,7 +60,6 @@ class Rejoiner:
 
 
 def ckbot_servo() -> Rejoiner:
-    benches = pytest.importorskip("canbench.tools.benches.ckbot_modules", reason="CKBot bench")
     from canbench.firmware.canopen.object_dictionary import ObjectDictionary
     from canbench.firmware.ckbot.module_app import eds_path
     from canbench.plant.ckbot.servo_module import ServoModule, load_servo_params
@@ -73,19 +75,18 @@ def ckbot_servo() -> Rejoiner:
 
 def gripper_drive(instance: str):
     def build() -> Rejoiner:
-        node = pytest.importorskip("canbench.firmware.drive.node", reason="drive not landed")
         from canbench.firmware.drive.config import load_drive_config
 
         config = load_drive_config(instance)
         world = World(seed=2)
         listener = CanbenchBus("can0", world=world, node_name="master")
-        pins = node.DrivePins(
+        pins = drive_node.DrivePins(
             motor_volts=lambda volts: None,
             current_sense_v=lambda: config.current_sense_offset_v,
             pot_v=lambda: 0.5 * config.pot_supply_v,
             encoder_edges=lambda: 0,
         )
-        mcu = node.build_drive(world, instance, pins)
+        mcu = drive_node.build_drive(world, instance, pins)
         world.kernel.run_for(0.01)
         beats = [m for m in iter(lambda: listener.recv(0), None)]
         assert beats and beats[0].data == BOOT_UP  # it announced itself at power-on
@@ -177,7 +178,6 @@ def test_the_supervisor_restarts_a_drive_that_rejoined_and_holds_the_grasp_in_fa
     """What the supervisor does with a drive that reset mid-grasp: it sees the boot-up,
     configures the drive again by SDO and starts it (NMT start), but it keeps the gripper in
     FAULT, naming the drive, and does not re-enable its torque until the host asks again."""
-    gripper = pytest.importorskip("canbench.tools.benches.gripper", reason="gripper bench")
     from canbench.busdrivers.registry import use_world
     from canbench.firmware.supervisor.grasp import Phase, Reason
     from canbench.plant.can.wire import WireEventKind

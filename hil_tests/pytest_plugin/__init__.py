@@ -27,6 +27,7 @@ from canbench.pytest_plugin.plugin import (
     pytest_report_header,
     pytest_runtest_call,
     pytest_runtest_makereport,
+    pytest_runtest_setup,
 )
 
 __all__ = [
@@ -50,4 +51,5 @@ __all__ = [
     "pytest_report_header",
     "pytest_runtest_call",
     "pytest_runtest_makereport",
+    "pytest_runtest_setup",
 ]

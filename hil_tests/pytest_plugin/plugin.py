@@ -15,8 +15,8 @@ Fixtures
 
 Marker
     @pytest.mark.canbench_bench("gripper", seed=3, **params): which bench a test runs on;
-    tests of a bench that is not registered yet are skipped; `--canbench-bench NAME` runs only
-    the tests marked for NAME.
+    a test marked for a bench that is not registered is an error; `--canbench-bench NAME`
+    runs only the tests marked for NAME.
 
 Every test is checked for CanbenchBus objects it opened and did not shut down
 (`--canbench-bus-leaks=warn|fail|ignore`, default warn).
@@ -107,10 +107,6 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         if wanted and name not in wanted:
             deselected.append(item)
             continue
-        if name is not None and name not in SCENARIOS:
-            known = ", ".join(scenario_names())
-            reason = f"bench {name!r} is not registered (known: {known})"
-            item.add_marker(pytest.mark.skip(reason=reason))
         kept.append(item)
     if deselected:
         config.hook.pytest_deselected(items=deselected)
@@ -121,6 +117,16 @@ def _marker_name(marker: pytest.Mark) -> str:
     if not marker.args or not isinstance(marker.args[0], str):
         raise pytest.UsageError(f"@pytest.mark.{MARKER} needs the bench name: {MARKER}('demo')")
     return marker.args[0]
+
+
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    """A test marked for a bench that is not registered is an error, never a skip: a bench
+    whose package failed to install would otherwise pass unnoticed."""
+    marker = item.get_closest_marker(MARKER)
+    name = _marker_name(marker) if marker is not None else None
+    if name is not None and name not in SCENARIOS:
+        known = ", ".join(scenario_names())
+        pytest.fail(f"bench {name!r} is not registered (known: {known})", pytrace=False)
 
 
 @pytest.hookimpl(wrapper=True, tryfirst=True)
