@@ -30,8 +30,7 @@ from canbench.firmware.runtime.hal.adc import AdcChannel
 from canbench.firmware.runtime.hal.gpio import GpioPin
 from canbench.firmware.runtime.hal.pwm import PwmOutput
 from canbench.firmware.runtime.hal.qdec import QuadratureDecoder
-from canbench.firmware.runtime.mcu import Hal, Mcu
-from canbench.plant.world import World
+from canbench.firmware.runtime.mcu import Hal, Mcu, World
 
 DECODER_MAX_EDGE_RATE_HZ: Final = 1.0e6  # assumed: MCU quadrature timer input filter
 

@@ -24,8 +24,8 @@ from typing import Final
 
 import can
 
-from canbench.busdrivers.interface import BUS_STATES
 from canbench.plant.can.controller import CanController, acceptance_filters
+from canbench.plant.can.fault_confinement import ErrorState
 from canbench.plant.can.message import CanFrame, Frame, data_frame, frame_of
 from canbench.plant.world import World
 
@@ -124,8 +124,9 @@ class CanPeripheral:
         return frames
 
     @property
-    def state(self) -> can.BusState | None:
-        return BUS_STATES[self.controller.state] if self.controller is not None else None
+    def state(self) -> ErrorState | None:
+        """The controller's fault-confinement state (its status register), None off the wire."""
+        return self.controller.state if self.controller is not None else None
 
     @property
     def bus_off(self) -> bool:
