@@ -166,6 +166,7 @@ class DriveApp:
 
         # state (RAM: lost at every reset)
         self.current_a = 0.0
+        self.current_counts = 0  # the last ADC reading of the current sense
         self.volts = 0.0
         self.speed_rad_s = 0.0
         self.faults = 0
@@ -192,7 +193,7 @@ class DriveApp:
             config.node_id,
             eds_path(),
             config_locked=lambda: self._powered,
-            on_sync=self._publish,
+            on_sync=self.publish,
             on_heartbeat_lost=self._on_heartbeat_lost,
             on_nmt_state=self._on_nmt_state,
         )
@@ -200,12 +201,12 @@ class DriveApp:
         self.watchdog = mcu.start_watchdog(config.watchdog_timeout_s)
         self.fast_task = mcu.every(
             config.fast_period_s,
-            self._fast_tick,
+            self.fast_tick,
             name="fast",
             cost_s=config.fast_loop_cost_s,
         )
         self.comm_task = mcu.every(
-            1.0 / config.comm_poll_hz, self._comm_tick, name="comm", cost_s=config.comm_cost_s
+            1.0 / config.comm_poll_hz, self.comm_tick, name="comm", cost_s=config.comm_cost_s
         )
         self.cia402.initialised()  # transition 1: parameters loaded, peripherals up
 
@@ -244,7 +245,7 @@ class DriveApp:
         self._e_rejected = od.entry(DIAGNOSTICS, SUB_REJECTED)
         self._e_faults = od.entry(DIAGNOSTICS, SUB_FAULTS)
         self._apply_mode_to_rpdos()
-        self._publish()
+        self.publish()
 
     def _write_option(self, index: int, value: int | float) -> None:
         """A stop option code (0x605A/B/C/E, 0x6007): supported codes only."""
@@ -384,28 +385,37 @@ class DriveApp:
             self.cia402.quick_stop()  # the master left OPERATIONAL: no more torque commands
 
     # -- tasks --------------------------------------------------------------------------------
-    def _fast_tick(self) -> None:
-        # 1. sample sensors
-        counts = self._adc_i.read_counts()
-        current = counts * self._a_per_count - self._a_offset
-        self.current_a = current
-        # 2. checks and watchdog
-        self.watchdog.kick()
-        fault = self.current_checks.check(counts, current)
-        if fault is not None:
-            self._on_fault(fault, _clamp(current * MILLI, I16_MAX))
-        check = self.encoder_check
-        check.sum_emf_v += self.volts - self._r * current
-        check.sum_abs_i_a += current if current >= 0.0 else -current
-        check.samples += 1
-        self._i_sum += current
-        self._i_n += 1
-        # 3. estimators
+    def fast_tick(self) -> None:
+        """The fast loop, its stages in a fixed order (ODrive's shape): sense, check, estimate
+        (every `estimator_decimation` ticks), control and output."""
+        current = self.sense()
+        self.check(current)
         self._countdown -= 1
         if not self._countdown:
             self._countdown = self.config.estimator_decimation
-            self._estimate()
-        # 4. controller and 5. current loop -> output
+            self.estimate()
+        self.control(current)
+
+    def sense(self) -> float:
+        """Stage 1: the armature current from the ADC."""
+        counts = self._adc_i.read_counts()
+        current = counts * self._a_per_count - self._a_offset
+        self.current_a = current
+        self.current_counts = counts
+        return current
+
+    def check(self, current: float) -> None:
+        """Stage 2: the watchdog, the current checks, the encoder check's sample."""
+        self.watchdog.kick()
+        fault = self.current_checks.check(self.current_counts, current)
+        if fault is not None:
+            self._on_fault(fault, _clamp(current * MILLI, I16_MAX))
+        self.encoder_check.add(self.volts - self._r * current, current)
+        self._i_sum += current
+        self._i_n += 1
+
+    def control(self, current: float) -> None:
+        """Stages 4 and 5: the demand's ramp, the current loop, the PWM."""
         if self._powered:
             demand, goal, step = self._demand_a, self._goal_a, self._step_a
             if demand != goal:
@@ -435,7 +445,8 @@ class DriveApp:
         else:
             cia.fault_reaction_done()
 
-    def _estimate(self) -> None:
+    def estimate(self) -> None:
+        """Stage 3: position and speed from the pot or the encoder (Kalman), their checks."""
         if self._pot is not None:
             z = self._pot.read()
             fault = self.pot_check.check(self._pot.volts, z is not None, self.mcu.now_s)
@@ -452,13 +463,13 @@ class DriveApp:
         # a speed predicted without a measurement is no base for back-EMF feedforward
         self.speed_rad_s = self.kalman.speed_rad_s if z is not None else 0.0
 
-    def _comm_tick(self) -> None:
+    def comm_tick(self) -> None:
         self.device.poll()
         if self.mcu.app is self and not self.device.operational:
-            self._publish()
+            self.publish()
 
     # -- published values ---------------------------------------------------------------------
-    def _publish(self) -> None:
+    def publish(self) -> None:
         """Copy the live values into the entries the TPDOs map (at SYNC)."""
         n = self._i_n
         current = self._i_sum / n if n else self.current_a

@@ -209,6 +209,12 @@ class EncoderCheck:
         self.samples = 0
         self._count0 = count
 
+    def add(self, emf_v: float, current_a: float) -> None:
+        """One fast-loop sample: the back-EMF the terminal voltage leaves, and the current."""
+        self.sum_emf_v += emf_v
+        self.sum_abs_i_a += current_a if current_a >= 0.0 else -current_a
+        self.samples += 1
+
     def check(self, count: int) -> Fault | None:
         """At estimator rate; evaluates once a whole window of fast-loop samples is in."""
         if self.samples < self._ticks:

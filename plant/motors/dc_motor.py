@@ -38,9 +38,9 @@ stops there (the diodes block), integrated exactly in `couple_open`.
 Two ways to use the model:
 - standalone: `step(voltage_v, external_torque_nm, dt_s)` integrates everything above;
 - coupled to a multibody engine that owns the rotor inertia and friction (the gripper): call
-  `averaged_torque(voltage_v, speed_rad_s, dt_s)` for the step-averaged electromagnetic torque
-  as an affine function of speed, `advance_current(...)` after the step, and
-  `set_mechanical_state(...)` with the speed and angle the engine computed.
+  `couple(voltage_v, speed_rad_s, dt_s)` for the step-averaged electromagnetic torque as an
+  affine function of speed (`averaged_torque`), the current advanced over the step with it,
+  then `set_mechanical_state(...)` with the speed and angle the engine computed.
 """
 # canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
@@ -170,39 +170,20 @@ class DcMotor:
         When |tau_avg| exceeds the peak the torque is the clamp and c_e = 0. Viscous and Coulomb
         friction are NOT included: the engine models them.
         """
-        p = self.params
-        d = self._discretisation(dt_s)
-        g = d.current_average
-        a = p.torque_constant_nm_a * (
-            voltage_v * (1.0 - g) / p.resistance_ohm + self.state.current_a * g
-        )
-        c_e = d.emf_torque_per_speed
-        torque = a - c_e * speed_rad_s
-        if abs(torque) > p.peak_torque_nm:
-            return math.copysign(p.peak_torque_nm, torque), 0.0
-        return a, c_e
+        return self._averaged_torque(voltage_v, speed_rad_s, self._discretisation(dt_s))
 
     def couple(self, voltage_v: float, speed_rad_s: float, dt_s: float) -> tuple[float, float]:
-        """One coupled step's motor side in one call: `averaged_torque(...)`, then
-        `advance_current(...)` with the same V and w held (the engine steps in between only
+        """One coupled step's motor side in one call: `averaged_torque(...)`, then the current
+        advanced over the step with the same V and w held (the engine steps in between only
         with the torque, which does not depend on the new current), and the angle advanced
         at w: between two steps of a slower engine the shaft turns on at its last speed, as
         a sensor on it would see, until the engine sets the mechanical state again."""
-        p, s = self.params, self.state
+        s = self.state
         d = self._cache.get(dt_s) or self._discretisation(dt_s)
-        g = d.current_average
-        r = p.resistance_ohm
-        i0 = s.current_a
-        a = p.torque_constant_nm_a * (voltage_v * (1.0 - g) / r + i0 * g)
-        c_e = d.emf_torque_per_speed
-        # i1 = i_ss + (i0 - i_ss) exp(-dt R/L),   i_ss = (V - Ke w) / R
-        i_ss = (voltage_v - p.back_emf_v_s_rad * speed_rad_s) / r
-        s.current_a = i_ss + (i0 - i_ss) * d.current_decay
+        torque = self._averaged_torque(voltage_v, speed_rad_s, d)  # from the current before
+        s.current_a = self._current_after(voltage_v, speed_rad_s, d)
         s.angle_rad += speed_rad_s * dt_s
-        torque = a - c_e * speed_rad_s
-        if abs(torque) > p.peak_torque_nm:
-            return math.copysign(p.peak_torque_nm, torque), 0.0
-        return a, c_e
+        return torque
 
     def couple_open(self, clamp_v: float, speed_rad_s: float, dt_s: float) -> tuple[float, float]:
         """`couple` with the bridge off: the freewheeling diodes clamp the terminal at
@@ -248,18 +229,25 @@ class DcMotor:
             s.current_a = 0.0
         return s
 
-    def advance_current(self, voltage_v: float, speed_rad_s: float, dt_s: float) -> float:
-        """i1 = i_ss + (i0 - i_ss) exp(-dt R/L) with w held; returns the new current."""
-        self.state.current_a = self._current_after(
-            voltage_v, speed_rad_s, self._discretisation(dt_s)
-        )
-        return self.state.current_a
-
     def set_mechanical_state(self, speed_rad_s: float, angle_rad: float) -> None:
         self.state.speed_rad_s = speed_rad_s
         self.state.angle_rad = angle_rad
 
     # -- helpers ---------------------------------------------------------------------------------
+    def _averaged_torque(
+        self, voltage_v: float, speed_rad_s: float, d: _Discretisation
+    ) -> tuple[float, float]:
+        p = self.params
+        g = d.current_average
+        a = p.torque_constant_nm_a * (
+            voltage_v * (1.0 - g) / p.resistance_ohm + self.state.current_a * g
+        )
+        c_e = d.emf_torque_per_speed
+        torque = a - c_e * speed_rad_s
+        if abs(torque) > p.peak_torque_nm:
+            return math.copysign(p.peak_torque_nm, torque), 0.0
+        return a, c_e
+
     def _current_after(self, voltage_v: float, speed_rad_s: float, d: _Discretisation) -> float:
         p = self.params
         i_ss = (voltage_v - p.back_emf_v_s_rad * speed_rad_s) / p.resistance_ohm

@@ -87,12 +87,12 @@ def main(argv: list[str] | None = None) -> int:
     app = mcu.app
     try:
         stages = {
-            "fast tick (whole)": app._fast_tick,
+            "fast tick (whole)": app.fast_tick,
             "  of it: current pin + ADC": app._adc_i.read_counts,
             "  of it: plant sensor noise draw": current.output_voltage_v,
-            "estimator stage": app._estimate,
-            "TPDO publish at SYNC": app._publish,
-            "comm poll, empty FIFO": app._comm_tick,
+            "estimator stage": app.estimate,
+            "TPDO publish at SYNC": app.publish,
+            "comm poll, empty FIFO": app.comm_tick,
         }
         print(f"drive {args.instance!r}, state {app.state.name}, {args.calls} calls each:")
         for label, fn in stages.items():

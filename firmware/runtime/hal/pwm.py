@@ -33,15 +33,8 @@ class PwmOutput:
         self.sink(duty * self.supply_v)
 
     def set_volts(self, volts: float) -> None:
-        """`set_duty(volts / supply_v)`, written out: a current loop calls it every tick."""
-        duty = volts / self.supply_v
-        if duty < -1.0:
-            duty = -1.0
-        elif duty > 1.0:
-            duty = 1.0
-        resolution = self.resolution
-        self.duty = duty = round_half_even(duty * resolution) / resolution
-        self.sink(duty * self.supply_v)
+        """The duty that gives `volts` from the supply (what a current loop computes)."""
+        self.set_duty(volts / self.supply_v)
 
     def reset(self) -> None:
         self.duty = 0.0
