@@ -23,11 +23,6 @@ CONSUMER_TIME_MASK: Final = 0xFFFF
 MS_PER_S: Final = 1000.0
 
 
-def consumer_entry(node_id: int, time_ms: int) -> int:
-    """The 0x1016 sub-entry value: (node id << 16) | consumer time in ms."""
-    return (node_id << CONSUMER_NODE_SHIFT) | (time_ms & CONSUMER_TIME_MASK)
-
-
 class HeartbeatProducer:
     def __init__(self, send: Callable[[int], None], period_ms: int) -> None:
         self._send = send

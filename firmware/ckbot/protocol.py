@@ -82,10 +82,6 @@ def node_of(arbitration_id: int) -> int:
     return arbitration_id & NODE_ID_MASK
 
 
-def function_of(arbitration_id: int) -> int:
-    return arbitration_id & FUNCTION_MASK
-
-
 # -- heartbeat -------------------------------------------------------------------------------
 class ModuleType(enum.IntEnum):
     """Heartbeat byte 1: what the module is."""

@@ -49,8 +49,7 @@ from canbench.plant.can.crc import (
     crc_table,
 )
 from canbench.plant.can.crc import classic_crc15 as classic_crc15
-
-NS_PER_S: Final = 1_000_000_000
+from canbench.plant.kernel import NS_PER_S
 
 # Frame-level constants in bits. One node's error flag is 6 bits; other nodes' flags overlap
 # it to up to ERROR_FLAG_MAX_BITS (12) bits (the wire works the superposition out bit by bit

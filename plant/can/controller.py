@@ -233,9 +233,6 @@ class CanController:
         the other receivers, so a handler never changes it (`as_message` makes a Message)."""
         self._rx_handlers.append(handler)
 
-    def remove_rx_handler(self, handler: Callable[[Frame], None]) -> None:
-        self._rx_handlers.remove(handler)
-
     def accepts(self, arbitration_id: int, is_extended: bool) -> bool:
         if not self._filters:
             return True
