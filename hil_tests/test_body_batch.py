@@ -63,3 +63,16 @@ def test_adding_a_body_after_construction_is_refused_not_overrun():
     space.add(extra, pymunk.Circle(extra, 0.05))
     with pytest.raises(RuntimeError, match="added to or removed"):
         batch.read()
+
+
+def test_the_batchs_step_is_pymunks_step():
+    """The bare chipmunk step (pymunk internals) gives exactly what `Space.step` gives."""
+    space, bodies = _space()
+    reference, reference_bodies = _space()
+    batch = BodyBatch(space, bodies)
+    for _ in range(50):
+        batch.step(0.002)
+        reference.step(0.002)
+    for body, twin in zip(bodies, reference_bodies, strict=True):
+        assert body.position == twin.position and body.angle == twin.angle
+        assert body.velocity == twin.velocity

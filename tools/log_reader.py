@@ -28,7 +28,6 @@ import zlib
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +35,7 @@ import can
 from can.io.blf import FILE_HEADER_STRUCT, BLFParseError
 
 from canbench.plant.can.bitstream import FrameBits, FrameError, frame_bits
+from canbench.tools.asc_dates import asc_start_s
 
 MAX_LINE_BYTES = 4096  # an FD frame's longest ASC line is under 500 characters
 MAX_PROBLEMS_KEPT = 5  # the first few reasons are shown; the count covers all
@@ -236,20 +236,6 @@ class LineSource:
         """python-can closes its file when done; the stream is closed by `_text_messages`."""
 
 
-def _start_s(reader: Any) -> float:
-    """The absolute instant a text log's stamps count from: an ASC file's `date` (which has no
-    time zone; canbench writes it in UTC, see `recorder.EpochAscWriter`, and reads it so);
-    the other text formats stamp absolute instants themselves."""
-    date = getattr(reader, "date", None) if isinstance(reader, can.ASCReader) else None
-    if not date:
-        return 0.0
-    try:
-        local_s = reader._datetime_to_timestamp(date)  # python-can's parser, local time
-    except ValueError:
-        return 0.0
-    return datetime.fromtimestamp(local_s).replace(tzinfo=UTC).timestamp()
-
-
 def _text_messages(
     path: Path, compressed: bool, reader_class: type, report: ReadReport
 ) -> Iterator[can.Message]:
@@ -266,7 +252,7 @@ def _text_messages(
                         lines.in_header = False
                         lines.header.pop()
                     if start_s is None:
-                        start_s = _start_s(reader)
+                        start_s = asc_start_s(reader) if isinstance(reader, can.ASCReader) else 0.0
                     msg.timestamp += start_s
                     yield msg
                 break

@@ -21,7 +21,6 @@ import errno
 import gzip
 import io
 import json
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import TextIO
 
@@ -29,6 +28,7 @@ import can
 from can.io.logger import MESSAGE_WRITERS
 
 from canbench.plant.can.wire import CanWire, WireEvent, WireEventKind
+from canbench.tools.asc_dates import EpochAscWriter
 from canbench.tools.bitrate import sidecar, sidecar_path
 from canbench.tools.output_files import OutputFile, atomic_output
 from canbench.tools.output_paths import GZIP_FORMATS
@@ -169,19 +169,3 @@ def _gzip_text(path: Path) -> TextIO:
     packed = gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0)
     packed.myfileobj = raw  # GzipFile closes a file it opened itself: make it own this one
     return io.TextIOWrapper(packed, encoding="utf-8", newline="")
-
-
-class EpochAscWriter(can.ASCWriter):
-    """python-can dates an ASC header with the wall clock and its trigger block with the first
-    frame, both in local time. This writer dates both with the virtual epoch in UTC, so a seed's
-    logs are byte-identical in every time zone, and starts the trigger block at virtual time
-    zero, so ASC timestamps count from it as the other formats' do. (The format has no time
-    zone field: a reader taking the dates as local time shifts them by its UTC offset.)"""
-
-    def __init__(self, file: str | Path | TextIO, *, epoch_s: float) -> None:
-        self._epoch_date = datetime.fromtimestamp(epoch_s, UTC)
-        super().__init__(file)
-        self.log_event("Start of measurement", epoch_s)  # opens the trigger block at the epoch
-
-    def _format_header_datetime(self, dt: datetime) -> str:
-        return super()._format_header_datetime(self._epoch_date)

@@ -1,5 +1,9 @@
 """Bulk access to a few pymunk bodies: one chipmunk call reads them all, one writes their drive.
 
+This is the one module that uses pymunk's internals (`pymunk._chipmunk`, `Space._space`,
+`Space._bodies`, `Buffer._float_arr`); `hil_tests/test_body_batch.py` checks them against
+pymunk's public API, so an upgrade that changes them fails there, loudly.
+
 The motor coupling reads the speed, position and angle of four bodies and writes their force or
 torque at every plant step (2 kHz). Through pymunk's properties each value is a cffi call and a
 `Vec2d` (0.3 to 1.5 us apiece); through `pymunk.batch` the whole space is read into one array
@@ -63,7 +67,14 @@ class BodyBatch:
         )
         self._state_floats = self._state_buffer._float_arr
         self._drive_floats = self._drive_buffer._float_arr
+        self._cp_space = space._space
         self.read()
+
+    def step(self, dt_s: float) -> None:
+        """`space.step(dt_s)` without pymunk's bookkeeping for callbacks and for bodies added
+        or removed mid-step (about 2 us a call): the batched space has neither, and the batch
+        refuses a change of its bodies."""
+        lib.cpSpaceStep(self._cp_space, dt_s)
 
     def _each_body_args(self, floats: array, fields: pb.BodyFields, iterator: str) -> tuple:
         """A Buffer over `floats` and the arguments of cpSpaceEachBody that fill or apply it

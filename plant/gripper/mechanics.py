@@ -58,7 +58,6 @@ from dataclasses import dataclass
 from typing import Final
 
 import pymunk
-from pymunk._chipmunk import lib as _chipmunk
 
 from canbench.plant.gripper.body_batch import BodyBatch
 from canbench.plant.gripper.config import GripperConfig
@@ -142,10 +141,6 @@ class GripperMechanics:
         self.right_bridge_on = True
         self._squeeze_b = config.squeeze_motor.viscous_friction_nm_s_rad
         self._roller_b = config.roller_motor.viscous_friction_nm_s_rad
-        # pymunk's Space.step wraps cpSpaceStep in bookkeeping for callbacks and for bodies
-        # added or removed mid-step (about 2 us a call); this space has neither, and the batch
-        # below refuses a change of its bodies
-        self._cp_space = self.space._space
         # by index: 0, 1 the fingers, 2, 3 the lower rollers (the bodies the motors drive),
         # 4 the object if there is one (its pose read with the others, for the ground truth)
         bodies = [
@@ -321,7 +316,7 @@ class GripperMechanics:
             batch.set_torque(body, sign * _drive_torque_nm(sums[a_sum] / n, c, w, inertia, h))
         batch.write_forces()
         # 5. pymunk, then the mechanism back into the motors
-        _chipmunk.cpSpaceStep(self._cp_space, h)
+        batch.step(h)
         self.solver_steps += 1
         batch.read()
         x_open = self._x_open_m
