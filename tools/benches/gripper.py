@@ -28,19 +28,12 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
-import can
-
-from canbench.busdrivers.interface import CanbenchBus
 from canbench.firmware.drive.node import DrivePins, build_drive
 from canbench.firmware.runtime.mcu import Mcu
 from canbench.firmware.supervisor.app import supervisor_factory
 from canbench.firmware.supervisor.config import load_supervisor_config
 from canbench.firmware.supervisor.grasp import OUTSIDE_THE_TABLE, Phase, Reason
 from canbench.firmware.supervisor.host_interface import (
-    GRIPPER_COMMAND_ID,
-    GRIPPER_STATUS_ID,
-    GRIPPER_TORQUES_ID,
-    Command,
     HostInterface,
 )
 from canbench.plant.can.wire import CanWire
@@ -48,19 +41,19 @@ from canbench.plant.gripper import GripperPlant, ObjectSpec, load_gripper_config
 from canbench.plant.gripper.config import GripperConfig
 from canbench.plant.kernel import PRIORITY_PLANT
 from canbench.tools.benches.grasp_judge import GraspJudge
+from canbench.tools.benches.gripper_host import (
+    BITRATE_BPS,
+    CHANNEL,
+    RECORD_PERIOD_S,
+    TRACE_SAMPLES,
+    HostNode,
+    grasp_type,
+)
 from canbench.tools.scenario import Parameter, Scenario
 
-CHANNEL = "can0"
-BITRATE_BPS = 1_000_000  # bus contract
-HOST_FILTER_MASK = 0x7FC  # the host hears 0x6F0..0x6F3 only
-MALFORMED_KEYS = (GRIPPER_STATUS_ID, GRIPPER_TORQUES_ID)
 #: a status older than this many of its periods is stale: one may be lost or late (assumed)
 STATUS_STALE_PERIODS = 2.0
 GRASP_TYPE_NAMES = {0: None, 1: "squeezing", 2: "acquisitive", 3: "undetermined"}
-RECORD_PERIOD_S = 0.01  # bench recording of the plant's truth (plots, result)
-#: traces keep the last minute only, so a long soak run holds a bounded amount of memory
-TRACE_WINDOW_S = 60.0
-TRACE_SAMPLES = round(TRACE_WINDOW_S / RECORD_PERIOD_S)
 DROP_DISTANCE_M = 0.010  # an object that moves this far while "firm" was dropped
 #: a run that failed (FAILED, LOST) ends once the hand had this long to open again
 FAILED_SETTLE_S = 0.3
@@ -88,112 +81,6 @@ OBJECTS = {
     "bar": ObjectChoice("bar", 0.060, math.pi / 2, (0.008, 0.050), (0.004, 0.085)),
 }
 POSES = ("inside", "outside")
-
-
-class HostNode:
-    """The host tool on the wire: commands the supervisor, listens to its status."""
-
-    def __init__(self, world, host: HostInterface, cycle_period_s: float, hold_s: float) -> None:
-        self.world = world
-        self.kernel = world.kernel
-        self.host = host
-        self.cycle_period_s = cycle_period_s
-        self.hold_s = hold_s
-        self.bus = CanbenchBus(
-            CHANNEL, world=world, bitrate=BITRATE_BPS, node_name="host", rx_queue_size=1
-        )
-        self.bus.set_filters([{"can_id": GRIPPER_COMMAND_ID, "can_mask": HOST_FILTER_MASK}])
-        self.bus.controller.add_rx_handler(self._on_frame)
-        self.sequence = 0
-        self.status: dict[str, int] | None = None
-        self.status_s: float | None = None
-        #: frames on the supervisor's ids that did not decode (wrong length, undefined values)
-        self.malformed = {"GripperStatus": 0, "GripperTorques": 0}
-        self.torques: dict[str, float] | None = None
-        self.status_log: deque[tuple[float, dict[str, int]]] = deque(maxlen=TRACE_SAMPLES)
-        self.torque_log: deque[tuple[float, float, float, float, float]] = deque(
-            maxlen=TRACE_SAMPLES
-        )
-        self.first_firm_grasp_type: int | None = None
-        self.grasp_sent_s: list[float] = []
-        self.firm_s: list[float] = []
-        self.failed_s: float | None = None  # when the phase last became FAILED or LOST
-        self.released = 0
-        self.tx_failures = 0
-        self._pending = None
-
-    def send(self, command: int, max_squeeze_mnm: int = 0) -> None:
-        self.sequence = (self.sequence + 1) & 0xFF
-        data = self.host.encode_command(command, self.sequence, max_squeeze_mnm)
-        if self.send_raw(data) and command == Command.GRASP:
-            self.grasp_sent_s.append(self.kernel.now_s)
-
-    def send_raw(self, data: bytes) -> bool:
-        """Queue a GripperCommand; a full TX queue is counted (python-can's CanError)."""
-        msg = can.Message(arbitration_id=GRIPPER_COMMAND_ID, data=data, is_extended_id=False)
-        try:
-            self.bus.send(msg)
-        except can.CanError:
-            self.tx_failures += 1
-            return False
-        return True
-
-    def _on_frame(self, msg: can.Message) -> None:
-        """Frames from the wire are untrusted: a malformed one is counted, never raised."""
-        if msg.is_extended_id or msg.arbitration_id not in MALFORMED_KEYS:
-            return
-        now = self.kernel.now_s
-        if msg.arbitration_id == GRIPPER_TORQUES_ID:
-            t = self.host.checked_torques(msg)
-            if t is None:
-                self.malformed["GripperTorques"] += 1
-                return
-            self.torques = t
-            self.torque_log.append(
-                (now, t["SqueezeTorque"], t["LeftTorque"], t["RightTorque"], t["OpeningWidth"])
-            )
-            return
-        status = self.host.checked_status(msg)
-        if status is None:
-            self.malformed["GripperStatus"] += 1
-            return
-        previous = self.status
-        self.status = status
-        self.status_s = now
-        if previous is None or previous != status:
-            self.status_log.append((now, status))
-        phase = Phase(status["Phase"])
-        was = None if previous is None else Phase(previous["Phase"])
-        if phase in (Phase.FAILED, Phase.LOST):
-            if was is not phase:
-                self.failed_s = now
-        else:
-            self.failed_s = None
-        if phase is Phase.IDLE and was is not Phase.IDLE:
-            if not self.grasp_sent_s or self.cycle_period_s > 0:
-                self._later(0.0 if not self.grasp_sent_s else 0.2, Command.GRASP)
-        elif phase is Phase.FIRM and was is not Phase.FIRM:
-            self.firm_s.append(now)
-            if self.first_firm_grasp_type is None:
-                self.first_firm_grasp_type = status["GraspType"]
-            if self.cycle_period_s > 0:
-                self._later(self.cycle_period_s, Command.RELEASE)
-        elif phase in (Phase.FAILED, Phase.LOST) and was is not phase and self.cycle_period_s > 0:
-            self._later(0.5, Command.GRASP)
-
-    def _later(self, delay_s: float, command: Command) -> None:
-        if self._pending is not None:
-            self._pending.cancel()
-        self._pending = self.kernel.call_later(delay_s, lambda: self._fire(command))
-
-    def _fire(self, command: Command) -> None:
-        self._pending = None
-        if command is Command.RELEASE:
-            self.released += 1
-        self.send(command)
-
-    def close(self) -> None:
-        self.bus.shutdown()
 
 
 class GripperScenario(Scenario):
@@ -429,7 +316,7 @@ class GripperScenario(Scenario):
             "plant_touched": truth["touched"],
             "truth_now": truth["truth_now"],
             "truth_while_firm": truth["truth_while_firm"],
-            "grasp_type": GRASP_TYPE_NAMES.get(_grasp_type(self.host)),
+            "grasp_type": GRASP_TYPE_NAMES.get(grasp_type(self.host)),
             "time_to_firm_grasp_s": (
                 None
                 if first_firm is None or first_grasp is None
@@ -468,7 +355,9 @@ class GripperScenario(Scenario):
 
     def plot(self, path: Path) -> None:
         """Width, roller angles and torques over time on the phases, and the object's path."""
-        _plot_run(self, Path(path))
+        from canbench.tools.benches.gripper_plot import plot_run
+
+        plot_run(self, Path(path))
 
     def close(self) -> None:
         """Power the nodes down (their buses leave the wire); the result stays readable."""
@@ -492,13 +381,6 @@ def _noise_free(config: GripperConfig) -> GripperConfig:
     )
 
 
-def _grasp_type(host: HostNode) -> int:
-    """The grasp type at the first firm grasp, else the latest one reported."""
-    if host.first_firm_grasp_type is not None:
-        return host.first_firm_grasp_type
-    return host.status_log[-1][1]["GraspType"] if host.status_log else 0
-
-
 def _name(kind, value) -> str | None:
     if value is None:
         return None
@@ -514,139 +396,3 @@ def _contacts(flags) -> list[str]:
         for name in ("left_upper", "left_lower", "right_upper", "right_lower", "palm")
         if getattr(flags, name)
     ]
-
-
-PHASE_COLOURS = {
-    Phase.BOOT: "0.85",
-    Phase.IDLE: "0.93",
-    Phase.APPROACH: "#cfe2f3",
-    Phase.SQUEEZING: "#fce5cd",
-    Phase.ACQUISITIVE: "#f4cccc",
-    Phase.FIRM: "#d9ead3",
-    Phase.RELEASING: "#fff2cc",
-    Phase.FAILED: "#e06666",
-    Phase.FAULT: "#cc0000",
-    Phase.LOST: "#b4a7d6",
-}
-
-
-def _phase_bands(ax, t, phases) -> set[Phase]:
-    """Shade each phase's time span; returns the phases seen."""
-    seen: set[Phase] = set()
-    start = 0
-    for k in range(1, len(t) + 1):
-        if k == len(t) or phases[k] != phases[start]:
-            if phases[start] >= 0:
-                phase = Phase(int(phases[start]))
-                seen.add(phase)
-                end = t[k] if k < len(t) else t[-1]
-                ax.axvspan(t[start], end, color=PHASE_COLOURS[phase], lw=0, zorder=0)
-            start = k
-    return seen
-
-
-def _plot_run(scenario: GripperScenario, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-    from matplotlib.patches import Circle, Patch
-
-    if not scenario.samples:
-        raise ValueError("gripper bench: nothing recorded to plot (run it first)")
-    data = np.array(scenario.samples)
-    t, phases = data[:, 0], data[:, 9].astype(int)
-    fig = plt.figure(figsize=(13, 8.5))
-    grid = fig.add_gridspec(3, 2, width_ratios=(1.6, 1.0))
-    ax_w = fig.add_subplot(grid[0, 0])
-    ax_r = fig.add_subplot(grid[1, 0], sharex=ax_w)
-    ax_t = fig.add_subplot(grid[2, 0], sharex=ax_w)
-    ax_p = fig.add_subplot(grid[:, 1])
-
-    seen = set()
-    for ax in (ax_w, ax_r, ax_t):
-        seen |= _phase_bands(ax, t, phases)
-        ax.grid(alpha=0.3)
-    ax_w.plot(t, data[:, 1] * 1e3, "k", lw=1.5, label="opening width (truth)")
-    if scenario.host.torque_log:
-        log = np.array(scenario.host.torque_log)
-        known = log[:, 4] > 0  # 0: no pot reading yet
-        ax_w.plot(log[known, 0], log[known, 4], "C0.", ms=3, label="width the supervisor reports")
-    ax_w.set_ylabel("width [mm]")
-    ax_w.legend(loc="upper right", fontsize=8)
-    ax_w.set_title("opening width (phases shaded)", fontsize=10)
-
-    ax_r.plot(t, data[:, 2], "C2", label="left roller")
-    ax_r.plot(t, data[:, 3], "C4--", label="right roller")
-    ax_r.set_ylabel("roller motor angle [rad]\n(+ inward)")
-    ax_r.legend(loc="upper left", fontsize=8)
-
-    ax_t.plot(t, data[:, 4] * 1e3, "C3", lw=1, alpha=0.6, label="squeeze (Kt i, truth)")
-    ax_t.plot(t, data[:, 5] * 1e3, "C2", lw=1, alpha=0.6, label="left (Kt i)")
-    ax_t.plot(t, data[:, 6] * 1e3, "C4", lw=1, alpha=0.6, label="right (Kt i)")
-    if scenario.host.torque_log:
-        log = np.array(scenario.host.torque_log)
-        ax_t.step(log[:, 0], log[:, 1], "C3", where="post", lw=2, label="squeeze commanded")
-        ax_t.step(log[:, 0], log[:, 2], "C2", where="post", lw=2, label="left commanded")
-        ax_t.step(log[:, 0], log[:, 3], "C4--", where="post", lw=2, label="right commanded")
-    ax_t.set_ylabel("torque [mN m]")
-    ax_t.set_xlabel("time [s]")
-    ax_t.set_ylim(bottom=min(-100.0, float(np.min(data[:, 4:7])) * 1e3 - 10))
-    ax_t.legend(loc="upper left", fontsize=7, ncol=2)
-
-    # -- the object's path in the gripper plane
-    plant = scenario.plant
-    g = plant.config.geometry
-    m = plant.mechanics
-    ax_p.axhline(0.0, color="k", lw=3)
-    for pair in (m.left_rollers, m.right_rollers):
-        for body in (pair.lower, pair.upper):
-            x, y = body.position
-            ax_p.add_patch(Circle((x * 1e3, y * 1e3), g.roller_radius_m * 1e3, fc="0.75", ec="k"))
-    spec = scenario.spec
-    _outline(ax_p, spec, data[0, 7], data[0, 8], spec.angle_rad, dict(fill=False, ls=":", ec="C0"))
-    end_angle = m.object_pose()[2]
-    _outline(ax_p, spec, data[-1, 7], data[-1, 8], end_angle, dict(fill=False, ec="C3", lw=2))
-    ax_p.plot(data[:, 7] * 1e3, data[:, 8] * 1e3, "C3", lw=1.5, label="object centre path")
-    ax_p.plot(data[0, 7] * 1e3, data[0, 8] * 1e3, "C0o", ms=5, label="start")
-    ax_p.plot(data[-1, 7] * 1e3, data[-1, 8] * 1e3, "C3s", ms=5, label="end")
-    cx, cy = scenario.centre_m
-    ax_p.plot(cx * 1e3, cy * 1e3, "k+", ms=12, mew=2, label="gripper centre")
-    ax_p.set_aspect("equal")
-    ax_p.set_xlim(-75, 75)
-    ax_p.set_ylim(-5, 125)
-    ax_p.set_xlabel("x [mm]")
-    ax_p.set_ylabel("y [mm] (palm at 0)")
-    ax_p.legend(loc="upper right", fontsize=8)
-    ax_p.set_title("object: start (dotted), end (red), rollers at the end", fontsize=10)
-
-    handles = [Patch(color=PHASE_COLOURS[p], label=p.name.lower()) for p in Phase if p in seen]
-    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=9, title="phase")
-    r = scenario.result()
-    fig.suptitle(
-        f"scrollic gripper: {scenario.params['object']} from {scenario.params['pose']}; "
-        f"{r['grasp_type']} grasp, firm after {r['time_to_firm_grasp_s']} s, "
-        f"offset {r['start_offset_mm']:.1f} -> {r['object_offset_mm']:.1f} mm"
-        + (", DROPPED" if r["dropped"] else "")
-        + f"; ends {r['phase']}/{r['reason']}, plant: {r['grasp_truth']}"
-        + (", FALSE FIRM" if r["false_firm"] else ""),
-        fontsize=12,
-    )
-    fig.tight_layout(rect=(0, 0.06, 1, 0.97))
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-
-
-def _outline(ax, spec: ObjectSpec, x_m: float, y_m: float, angle_rad: float, style: dict) -> None:
-    from matplotlib.patches import Circle, Polygon
-
-    if spec.shape == "sphere":
-        ax.add_patch(Circle((x_m * 1e3, y_m * 1e3), spec.radius_m * 1e3, **style))
-        return
-    c, s = math.cos(angle_rad), math.sin(angle_rad)
-    points = [
-        ((x_m + c * px - s * py) * 1e3, (y_m + s * px + c * py) * 1e3)
-        for px, py in spec.polygon_m()
-    ]
-    ax.add_patch(Polygon(points, closed=True, **style))

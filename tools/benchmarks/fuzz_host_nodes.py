@@ -67,7 +67,7 @@ def gripper_host() -> HostTarget:
         GRIPPER_TORQUES_ID,
         HostInterface,
     )
-    from canbench.tools.benches.gripper import HostNode
+    from canbench.tools.benches.gripper_host import HostNode
 
     world = World(seed=0)
     host = HostNode(world, HostInterface(), cycle_period_s=0.0, hold_s=0.3)
