@@ -27,7 +27,7 @@ from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
 
-FORMATS = (".log", ".asc", ".blf", ".csv", ".trc", ".db", ".log.gz")
+FORMATS = (".log", ".asc", ".blf", ".csv", ".trc", ".db", ".pcapng", ".log.gz")
 COMMANDS = (("decode",), ("stats",), ("replay", "--fast"))
 SEED_LOG_S = 0.03  # a demo run this long: about 30 frames, a few error frames
 OPERATIONS = ("truncate", "flip", "insert", "delete", "repeat", "long_line", "random")
