@@ -199,3 +199,28 @@ def test_the_demo_echoes_every_sensor_frame_at_each_end_of_its_ranges(setting):
     # the last sensor frame may still be on its way back when the run ends
     assert result["sensor_frames"] - result["echoes"] in (0, 1)
     assert result["tx_queue_full"] == {"sensor": 0, "responder": 0}
+
+
+def _edge_roll_ends() -> list[dict]:
+    """Every number parameter of edge-roll at its minimum and its maximum, one at a time."""
+    scenario = load_scenario("edge-roll")
+    ends = []
+    for p in scenario.parameters:
+        if p.minimum is not None and p.name != "distance_m":
+            ends += [{p.name: p.minimum}, {p.name: p.maximum}]
+    return ends + [{"distance_m": 0.1}]
+
+
+@pytest.mark.parametrize("setting", _edge_roll_ends(), ids=lambda s: ",".join(map(str, s.items())))
+def test_edge_roll_runs_cleanly_at_each_end_of_its_ranges(setting):
+    """At each end the bench runs to its end with every frame accepted and says truly whether
+    the object stayed (the plant's h against the planner's band), with a reason when not."""
+    params = {"distance_m": 0.15, **setting}
+    result = run_scenario(RunOptions("edge-roll", duration_s=60.0, params=params))["result"]
+    assert set(result["rejected_frames"].values()) == {0}
+    assert set(result["module_errors"].values()) == {0}
+    assert result["driver_done"] or not result["object_kept"]
+    if result["object_kept"]:
+        assert result["distance_with_object_m"] == pytest.approx(params["distance_m"], abs=0.01)
+    else:
+        assert result["lost_reason"] and result["lost_at_distance_m"] is not None

@@ -74,8 +74,10 @@ class EdgeSteeringApp:
         fresh = self.sample_at_s is not None and now - self.sample_at_s <= p.stale_after_s
         error_m = (self.h_m - p.h0_m) if (fresh and self.h_m is not None) else 0.0
         if self.steering_on and fresh:
-            # integral += (h - h0) dt, kept where Ki * integral stays within the limit
-            bound = self.limit_rad / p.ki_rad_per_m_s
+            # integral += (h - h0) dt, kept where Ki * integral stays within the limit (with
+            # Ki = 0 nothing is steered, and nothing winds up)
+            ki = p.ki_rad_per_m_s
+            bound = self.limit_rad / ki if ki > 0.0 else 0.0
             integral = self.integral_m_s + error_m * p.loop_period_s
             self.integral_m_s = max(-bound, min(bound, integral))
         self.u_rad = p.ki_rad_per_m_s * self.integral_m_s if self.steering_on else 0.0
