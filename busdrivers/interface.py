@@ -65,7 +65,15 @@ class InvalidFrameError(can.CanOperationError, ValueError):
 
 
 class CanbenchBus(BusABC):
-    """A python-can bus attached to a simulated `CanWire`."""
+    """A python-can bus attached to a simulated `CanWire`; with a `WIRE@ADDRESS` channel, a
+    `ServedBus` on a wire that `canbench serve` runs in another process."""
+
+    def __new__(cls, channel: str = "can0", *args: Any, **kwargs: Any) -> Any:
+        if "@" in str(channel):
+            from canbench.busdrivers.served_bus import open_served_bus
+
+            return open_served_bus(str(channel), *args, **kwargs)
+        return super().__new__(cls)
 
     def __init__(
         self,

@@ -56,6 +56,7 @@ from canbench.tools.recorder import LogWriteError, WireRecorder
 from canbench.tools.replay import LogReadError, LogReplayer, ReplayReport, read_log
 from canbench.tools.scenario import ScenarioError, check_duration, settings
 from canbench.tools.scenarios import load_scenario, scenario_names
+from canbench.tools.serve.command import SERVE_ERRORS, add_serve_command
 from canbench.tools.sweep.command import (
     SWEEP_ERRORS,
     add_from_sweep_options,
@@ -93,6 +94,7 @@ USER_ERRORS = (
     LogStatsError,
     DbcError,
     *SWEEP_ERRORS,
+    *SERVE_ERRORS,
     PlanError,
     OutputPathError,
     BitrateUnknown,
@@ -278,6 +280,7 @@ def build_parser() -> argparse.ArgumentParser:
     replay.set_defaults(handler=cmd_replay)
     add_sweep_command(commands, key_value)
     add_plan_command(commands)
+    add_serve_command(commands, key_value, cmd_serve)
     return parser
 
 
@@ -403,6 +406,36 @@ def _text(value: Any) -> str:
     if isinstance(value, dict):
         return ", ".join(f"{k}={_text(v)}" for k, v in value.items())
     return str(value)
+
+
+# -- serve -------------------------------------------------------------------------------------
+def cmd_serve(args: argparse.Namespace, out: TextIO) -> int:
+    """`canbench serve`: a scenario through the runner (its log, summary and signals), with the
+    server driving virtual time; or bare wires."""
+    from canbench.tools.runner import RunOptions, run_scenario
+    from canbench.tools.serve.command import serve_bare_wires, serving_driver
+
+    if args.scenario is None:
+        return serve_bare_wires(args, out)
+    if args.wires:
+        raise CliError("--wire is for bare wires: a scenario brings its own")
+    load_scenario(args.scenario)
+    params = settings(args.params)
+    if args.duration is not None:
+        check_duration(args.duration)
+    options = RunOptions(
+        scenario=args.scenario,
+        duration_s=args.duration,
+        seed=0 if args.seed is None else args.seed,
+        params=params,
+        log_path=args.log,
+        summary_path=args.summary,
+        signals_end_process=True,
+        driver=serving_driver(args),
+    )
+    summary = run_scenario(options)
+    out.write(format_summary(summary) + "\n")
+    return SIGNAL_EXIT_CODES.get(summary.get("signal") or "", EXIT_OK)
 
 
 # -- bridge ------------------------------------------------------------------------------------

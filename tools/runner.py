@@ -34,6 +34,8 @@ from canbench.tools.scenario import Scenario, ScenarioError, check_duration
 from canbench.tools.scenarios import load_scenario
 
 SLICE_S = 0.05
+#: `RunOptions.driver`: (world, end_ns, after_slice, stopped)
+Driver = Callable[[World, int, Callable[[], bool], Callable[[], bool]], None]
 
 
 @dataclass
@@ -56,6 +58,10 @@ class RunOptions:
     handle_signals: bool = True
     #: the process exits after the run (the command line): a signal's stop ignores later ones
     signals_end_process: bool = False
+    #: drives virtual time instead of the runner's slices (`canbench serve`: as far as its
+    #: clients grant): called with the world, the end instant, `after_slice` (True: stop, the
+    #: scenario finished) and `stopped` (True: a signal came)
+    driver: Driver | None = None
 
 
 ProgressCallback = Callable[[float, float, float], None]  # sim_s, duration_s, wall_s
@@ -169,6 +175,9 @@ def _advance(
         return options.stop_when_finished and scenario.finished()
 
     if received:  # a signal during assembly: nothing to run
+        return
+    if options.driver is not None:
+        options.driver(world, end_ns, after_slice, lambda: bool(received))
         return
     if options.realtime_rate is not None:
         pacer = world.pacer = RealtimePacer(kernel, options.realtime_rate, slice_s=SLICE_S / 10)

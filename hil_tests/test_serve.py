@@ -1,0 +1,224 @@
+"""`canbench serve` and its clients, across real processes: the lockstep exchange against two
+in-process nodes, tokens, clients that die or stall; the protocol and the grants as units.
+
+Every process a test starts is killed in a `finally`, whatever the test's outcome.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.util
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import can
+import pytest
+
+from canbench.busdrivers.interface import CanbenchBus
+from canbench.busdrivers.serve_protocol import (
+    MAX_MESSAGE_BYTES,
+    WAKE_FRAME,
+    AddressError,
+    MessageReader,
+    ProtocolError,
+    check_hello,
+    hello,
+    parse_address,
+    split_channel,
+)
+from canbench.plant.kernel import MAX_TIME_NS
+from canbench.plant.world import World
+from canbench.tools.cli import main
+from canbench.tools.serve.time_grants import UNBOUNDED, TimeGrants
+
+HERE = Path(__file__).parent
+CLIENTS = [sys.executable, str(HERE / "serve_clients.py")]
+SERVE = [sys.executable, "-m", "canbench.tools.cli", "serve"]
+_spec = importlib.util.spec_from_file_location("serve_clients", HERE / "serve_clients.py")
+serve_clients = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(serve_clients)
+START_TIMEOUT_S = 30.0
+PROCESS_TIMEOUT_S = 120.0
+
+
+@contextlib.contextmanager
+def processes() -> Iterator[list[subprocess.Popen]]:
+    """Processes started in the block, killed at its end, whatever happened."""
+    started: list[subprocess.Popen] = []
+    try:
+        yield started
+    finally:
+        for process in started:
+            if process.poll() is None:
+                process.kill()
+            process.wait(timeout=10)
+
+
+def serve(started: list[subprocess.Popen], tmp_path: Path, *argv: str) -> tuple[str, Path]:
+    """Start `canbench serve ... --listen unix:tmp_path/bench.sock`; the address and its log."""
+    sock = tmp_path / "bench.sock"
+    err = tmp_path / "serve.err"
+    with open(err, "w") as stream:
+        started.append(
+            subprocess.Popen([*SERVE, *argv, "--listen", f"unix:{sock}"], stderr=stream,
+                             stdout=subprocess.DEVNULL)
+        )  # fmt: skip
+    deadline = time.monotonic() + START_TIMEOUT_S
+    while "listening on" not in err.read_text():
+        assert started[-1].poll() is None, err.read_text()
+        assert time.monotonic() < deadline, "the server did not start"
+        time.sleep(0.05)
+    return f"unix:{sock}", err
+
+
+def client(started: list[subprocess.Popen], *argv: str, **kwargs) -> subprocess.Popen:
+    process = subprocess.Popen([*CLIENTS, *argv], **kwargs)
+    started.append(process)
+    return process
+
+
+def finish(process: subprocess.Popen) -> int:
+    return process.wait(timeout=PROCESS_TIMEOUT_S)
+
+
+# -- two processes in lockstep ------------------------------------------------------------------
+def test_two_lockstep_clients_in_two_processes_exchange_frames_as_two_in_process_nodes(tmp_path):
+    """5,000 rounds of ping and answer: 10,000 frames, each stamped at its end of frame in
+    virtual time, the same order and the same instants as two buses in one process."""
+    rounds = 5000
+    world = World()
+    with CanbenchBus("can0", world=world) as a, CanbenchBus("can0", world=world) as b:
+        want_pings, want_pongs = serve_clients.exchange(a, b, rounds)
+    with processes() as started:
+        address, _ = serve(started, tmp_path, "--wait", "2")
+        channel = f"can0@{address}"
+        pong = client(started, "pong", channel, str(rounds), str(tmp_path / "pong.json"))
+        ping = client(started, "ping", channel, str(rounds), str(tmp_path / "ping.json"))
+        assert finish(ping) == 0 and finish(pong) == 0
+    got_pings = json.loads((tmp_path / "ping.json").read_text())
+    got_pongs = json.loads((tmp_path / "pong.json").read_text())
+    assert len(got_pings) + len(got_pongs) == 10_000
+    assert got_pongs == want_pongs
+    assert got_pings == want_pings
+
+
+def test_a_wrong_token_is_refused_with_one_clear_line(tmp_path):
+    with processes() as started:
+        address, log = serve(started, tmp_path, "--token", "right horse battery")
+        wrong = client(started, "join", f"can0@{address}", stdout=subprocess.PIPE, text=True,
+                       env={**os.environ, "CANBENCH_TOKEN": "wrong"})  # fmt: skip
+        out, _ = wrong.communicate(timeout=PROCESS_TIMEOUT_S)
+        assert wrong.returncode == 2
+        assert out == (f"canbench serve at {address} refused this client: wrong or missing token\n")
+        right = client(started, "join", f"can0@{address}", stdout=subprocess.PIPE, text=True,
+                       env={**os.environ, "CANBENCH_TOKEN": "right horse battery"})  # fmt: skip
+        assert right.communicate(timeout=PROCESS_TIMEOUT_S)[0] == "joined\n"
+    assert "refused a client: wrong or missing token" in log.read_text()
+
+
+@pytest.mark.parametrize("how", ["SIGKILL", "stall"])
+def test_a_client_killed_or_stalled_does_not_stall_the_server(tmp_path, how):
+    """A lockstep client holds time from the start; once it is killed (or stopped with SIGSTOP
+    past the stall timeout) it is dropped with a log line and the other two exchange."""
+    rounds = 200
+    with processes() as started:
+        address, log = serve(started, tmp_path, "--wait", "3", "--stall-timeout", "1")
+        channel = f"can0@{address}"
+        holder = client(started, "hold", channel, stdout=subprocess.PIPE, text=True)
+        assert holder.stdout.readline() == "joined\n"
+        pong = client(started, "pong", channel, str(rounds), str(tmp_path / "pong.json"))
+        ping = client(started, "ping", channel, str(rounds), str(tmp_path / "ping.json"))
+        if how == "SIGKILL":
+            holder.send_signal(signal.SIGKILL)
+        else:  # the client sleeps in time.sleep already; stopped, it does not even read
+            holder.send_signal(signal.SIGSTOP)
+        assert finish(ping) == 0 and finish(pong) == 0
+    pings = json.loads((tmp_path / "ping.json").read_text())
+    assert len(pings) == rounds and None not in pings
+    reason = "the connection was closed" if how == "SIGKILL" else "held time 1 s without a grant"
+    assert f"dropped client 1 (can0-client1 on can0, lockstep) at 0.000000 s: {reason}" in (
+        log.read_text()
+    )
+
+
+# -- command line -------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (
+            ["--listen", "tcp:0.0.0.0:0"],
+            "tcp:0.0.0.0:0 is reachable from other hosts: give a token",
+        ),
+        (["--listen", "unix:relative.sock"], "a unix address needs an absolute path"),
+        (["--listen", "udp:1.2.3.4:5"], "expected unix:/ABSOLUTE/PATH or tcp:HOST:PORT"),
+        (["demo", "--wire", "can1"], "--wire is for bare wires"),
+    ],
+)
+def test_bad_serve_options_are_one_line_and_exit_2(capsys, argv, message):
+    assert main(["serve", *argv]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+
+
+def test_a_channel_with_no_server_behind_it_is_one_line(tmp_path):
+    with pytest.raises(can.CanInitializationError, match=r"^canbench serve at unix:.*nosuch"):
+        can.Bus(interface="canbench", channel=f"can0@unix:{tmp_path}/nosuch.sock")
+    with pytest.raises(can.CanInitializationError, match="expected unix:/ABSOLUTE/PATH"):
+        can.Bus(interface="canbench", channel="can0@here")
+
+
+# -- protocol and grants ------------------------------------------------------------------------
+def test_addresses_and_channels_parse_as_documented():
+    assert str(parse_address("unix:/tmp/b.sock")) == "unix:/tmp/b.sock"
+    assert parse_address("tcp:127.0.0.1:5555").port == 5555
+    assert parse_address("tcp:[::1]:5555").host == "::1"
+    assert parse_address("tcp:127.0.0.1:5555").local and not parse_address("tcp:10.0.0.1:1").local
+    assert split_channel("can0") is None
+    assert split_channel("can0@unix:/x")[0] == "can0"
+    for bad in ("tcp:host", "tcp::5", "tcp:h:99999", "unix:", "@unix:/x"):
+        with pytest.raises(AddressError):
+            split_channel(bad) if bad.startswith("@") else parse_address(bad)
+
+
+def test_a_hello_is_checked_version_first_then_token():
+    assert check_hello(hello("can0", "lockstep", "t", {}), "t")["wire"] == "can0"
+    with pytest.raises(ProtocolError, match="protocol version 9"):
+        check_hello({**hello("can0", "lockstep", "t", {}), "version": 9}, "t")
+    with pytest.raises(ProtocolError, match="wrong or missing token"):
+        check_hello(hello("can0", "lockstep", None, {}), "t")
+    with pytest.raises(ProtocolError, match="role"):
+        check_hello(hello("can0", "boss", None, {}), None)
+
+
+def test_an_oversized_message_ends_the_connection_before_it_is_read():
+    import socket
+    import struct
+
+    left, right = socket.socketpair()
+    with left, right:
+        left.sendall(struct.pack(">I", MAX_MESSAGE_BYTES + 1))
+        with pytest.raises(ProtocolError, match="at most"):
+            MessageReader(right).read()
+
+
+def test_time_runs_to_the_least_grant_and_a_woken_grant_holds_it():
+    grants = TimeGrants()
+    assert grants.horizon_ns() == MAX_TIME_NS  # nobody in lockstep: no limit
+    grants.join(1)
+    grants.join(2)
+    assert grants.horizon_ns() is None  # both hold time until they grant
+    grants.grant(1, 0, 5_000, WAKE_FRAME)
+    assert grants.horizon_ns() is None
+    grants.grant(2, 0, UNBOUNDED, WAKE_FRAME)
+    assert grants.horizon_ns() == 5_000
+    assert grants.wake(2, WAKE_FRAME) and grants.horizon_ns() is None
+    assert grants.end_due(3_000) == [2]  # 2 was woken; 1's grant runs to 5 us
+    assert grants.holders() == [2]
+    grants.leave(2)
+    assert grants.horizon_ns() == 5_000 and grants.end_due(5_000) == [1]

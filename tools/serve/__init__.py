@@ -1,0 +1,1 @@
+"""`canbench serve`: the server, its clients' sessions and the lockstep time grants."""

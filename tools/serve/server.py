@@ -1,0 +1,367 @@
+"""`canbench serve`: a simulated world's wires, joined by python-can clients in other processes.
+
+Threads: an accept thread takes connections and runs each handshake (`serve_protocol`); one
+reader thread per client queues its frames in its node's controller and records its grants; the
+thread that calls `run` drives the kernel. In lockstep mode it runs virtual time to the least of
+the lockstep clients' grants (`time_grants`), stopping early where a frame wakes a client; with
+only observers connected time runs freely, in short runs, each written out before the next. It
+never runs before `wait_for` clients have joined, and never while no client is connected.
+
+A client whose connection closes, breaks the protocol or does not read what it is sent for
+`stall_timeout_s` is dropped with one log line; so is a lockstep client that holds time for
+`stall_timeout_s` of wall time without granting any. Its node leaves the wire; time goes on.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import os
+import socket
+import sys
+import threading
+import time
+from collections.abc import Callable
+from typing import Any, TextIO
+
+from canbench.busdrivers.serve_protocol import (
+    FILTERS,
+    FLUSH,
+    GRANT,
+    GRANTED,
+    HANDSHAKE_TIMEOUT_S,
+    PROTOCOL_VERSION,
+    SEND,
+    WAKE_FRAME,
+    WAKE_ROOM,
+    Address,
+    MessageReader,
+    ProtocolError,
+    bound_address,
+    check_hello,
+    listen,
+    pack,
+    refusal,
+)
+from canbench.plant.can.controller import CanController
+from canbench.plant.kernel import MAX_TIME_NS, NS_PER_S
+from canbench.plant.world import World
+from canbench.tools.serve.session import Session, filters_from_wire, frame_from_wire
+from canbench.tools.serve.time_grants import UNBOUNDED, TimeGrants
+
+DEFAULT_STALL_TIMEOUT_S = 10.0
+#: virtual time of one free run (observers only) before what it produced is written out
+FREE_RUN_NS = 20_000_000
+_WAIT_POLL_S = 0.1
+MAX_FILTERS = 4096
+RUNNER_SLICE_NS = 50_000_000  # tools.runner.SLICE_S
+
+
+class ServeError(ValueError):
+    """A server that cannot start (address in use, a remote address without a token)."""
+
+
+class Server:
+    """Serves the wires of `world` on `address`."""
+
+    def __init__(
+        self,
+        world: World,
+        address: Address,
+        *,
+        token: str | None = None,
+        wait_for: int = 1,
+        stall_timeout_s: float = DEFAULT_STALL_TIMEOUT_S,
+        log: TextIO | None = None,
+    ) -> None:
+        if not address.local and not token:
+            raise ServeError(
+                f"{address} is reachable from other hosts: give a token (--token or "
+                "CANBENCH_TOKEN) that every client must present"
+            )
+        self.world = world
+        self.kernel = world.kernel
+        self.token = token or None
+        self.wait_for = wait_for
+        self.stall_timeout_s = stall_timeout_s
+        self._log_stream = log or sys.stderr
+        self._grants = TimeGrants()
+        self._cond = threading.Condition()
+        self._sessions: dict[int, Session] = {}
+        self._numbers = itertools.count(1)
+        self._joined = 0
+        self._woken = False
+        self._room_waiters: set[Session] = set()
+        self._stopping = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._stopped: Callable[[], bool] = lambda: False
+        try:
+            self._listener = listen(address)
+        except OSError as exc:
+            raise ServeError(f"cannot listen on {address}: {exc.strerror or exc}") from None
+        self.address = bound_address(self._listener, address)
+        self._accept_thread = threading.Thread(
+            target=self._accept, name="canbench-serve-accept", daemon=True
+        )
+
+    # -- lifecycle ----------------------------------------------------------------------------
+    def start(self) -> None:
+        self._accept_thread.start()
+        self.log(f"listening on {self.address} (lockstep, protocol {PROTOCOL_VERSION})")
+
+    def close(self, reason: str = "the served bench ended") -> None:
+        """Tell every client the bench ended, close every connection and the listener."""
+        from canbench.busdrivers.serve_protocol import END
+
+        self._stopping.set()
+        with self._cond:
+            self._cond.notify_all()
+        self._listener.close()
+        if self.address.kind == "unix":
+            with contextlib.suppress(OSError):
+                os.unlink(self.address.path)
+        for session in list(self._sessions.values()):
+            session.queue(pack([END, self.kernel.now_ns, reason]))
+            with contextlib.suppress(OSError):
+                session.flush()
+            self._drop(session, None)
+        for thread in self._threads:
+            thread.join(timeout=1.0)
+
+    def log(self, line: str) -> None:
+        self._log_stream.write(f"canbench serve: {line}\n")
+        self._log_stream.flush()
+
+    @property
+    def clients(self) -> int:
+        return len(self._sessions)
+
+    # -- connections --------------------------------------------------------------------------
+    def _accept(self) -> None:
+        while not self._stopping.is_set():
+            try:
+                sock, _ = self._listener.accept()
+            except OSError:
+                return  # the listener was closed
+            thread = threading.Thread(
+                target=self._handshake, args=(sock,), name="canbench-serve-client", daemon=True
+            )
+            self._threads.append(thread)
+            thread.start()
+
+    def _handshake(self, sock: socket.socket) -> None:
+        reader = MessageReader(sock)
+        sock.settimeout(HANDSHAKE_TIMEOUT_S)
+        try:
+            hello = check_hello(reader.read(), self.token)
+            session = self._join(sock, reader, hello)
+        except (ProtocolError, ValueError, TypeError, OSError) as exc:
+            reason = str(exc) or type(exc).__name__
+            self.log(f"refused a client: {reason}")
+            with contextlib.suppress(OSError):
+                sock.sendall(pack(refusal(reason)))
+            sock.close()
+            return
+        self._serve_client(session)
+
+    def _join(self, sock: socket.socket, reader: MessageReader, hello: dict[str, Any]) -> Session:
+        wire_name = hello["wire"]
+        wire = self.world.wires.get(wire_name)
+        if wire is None:
+            known = ", ".join(sorted(self.world.wires))
+            raise ValueError(f"no wire {wire_name!r} here (wires: {known})")
+        bitrate = hello.get("bitrate")
+        if bitrate is not None and bitrate != wire.bitrate_bps:
+            raise ValueError(f"wire {wire_name!r} runs at {wire.bitrate_bps} bit/s, not {bitrate}")
+        number = next(self._numbers)
+        controller = CanController(
+            str(hello.get("node_name") or f"{wire_name}-client{number}"),
+            mailboxes=int(hello.get("mailboxes", 3)),
+            tx_queue_len=int(hello.get("tx_queue_len", 1024)),
+            loopback=bool(hello.get("receive_own_messages", False)),
+            listen_only=bool(hello.get("listen_only", False)),
+        )
+        filters = hello.get("filters") or []
+        if len(filters) > MAX_FILTERS:
+            raise ValueError(f"at most {MAX_FILTERS} filters")
+        controller.set_filters(filters_from_wire(filters))
+        session = Session(number, sock, reader, wire, controller, hello.get("role", "lockstep"))
+        session.on_receive = self._on_receive
+        with self.kernel.lock:
+            wire.attach(controller)  # ValueError for a node name taken
+            with self._cond:
+                self._sessions[number] = session
+                if session.lockstep:
+                    self._grants.join(number)
+                self._joined += 1
+                self._cond.notify_all()
+            now_ns = self.kernel.now_ns
+        welcome = {
+            "ok": True,
+            "version": PROTOCOL_VERSION,
+            "wire": wire.name,
+            "node": controller.name,
+            "bitrate": wire.bitrate_bps,
+            "now_ns": now_ns,
+            "mode": "lockstep",
+            "capacity": session.capacity,
+        }
+        sock.settimeout(self.stall_timeout_s)  # a send the client does not take in time fails
+        sock.sendall(pack(welcome))
+        self.log(f"{session.label} joined at {now_ns / NS_PER_S:.6f} s")
+        return session
+
+    def _serve_client(self, session: Session) -> None:
+        """The reader thread of one client, until it leaves or breaks the protocol."""
+        session.sock.settimeout(None)
+        reason = "the connection was closed"
+        try:
+            while not session.closed:
+                self._handle(session, session.reader.read())
+        except ProtocolError as exc:
+            reason = str(exc)
+        except (ValueError, TypeError, IndexError) as exc:
+            reason = f"bad message: {exc}"
+        except OSError as exc:
+            reason = f"connection error: {exc.strerror or exc}"
+        self._drop(session, reason)
+
+    def _handle(self, session: Session, message: Any) -> None:
+        if not isinstance(message, list) or not message:
+            raise ProtocolError("a message is a non-empty array")
+        kind = message[0]
+        if kind == SEND:
+            frame = frame_from_wire(message)
+            with self.kernel.lock:
+                session.controller.send(frame)  # ValueError, TxQueueFull: a broken client
+                session.sends_seen += 1
+        elif kind == GRANT:
+            _, duration_ns, wake = message
+            if not (
+                isinstance(duration_ns, int) and (duration_ns >= 0 or duration_ns == UNBOUNDED)
+            ):
+                raise ValueError("a grant's duration is a non-negative int of ns, or -1")
+            with self._cond:
+                self._grants.grant(session.number, self.kernel.now_ns, duration_ns, int(wake))
+                session.holding_since = None
+                if wake & WAKE_ROOM:
+                    self._room_waiters.add(session)
+                self._cond.notify_all()
+        elif kind == FILTERS:
+            filters = filters_from_wire(message[1])
+            with self.kernel.lock:
+                session.controller.set_filters(filters)
+        elif kind == FLUSH:
+            with self.kernel.lock:
+                session.controller.flush_tx()
+        else:
+            raise ProtocolError(f"unknown message kind {kind!r}")
+
+    def _drop(self, session: Session, reason: str | None) -> None:
+        """Take `session` off the wire and out of the grants (reason None: a closing server)."""
+        with self._cond:
+            if self._sessions.pop(session.number, None) is None:
+                return
+            self._grants.leave(session.number)
+            self._room_waiters.discard(session)
+            self._cond.notify_all()
+        with self.kernel.lock:
+            session.wire.detach(session.controller)
+        session.close()
+        if reason is not None:
+            self.log(f"dropped {session.label} at {session.now_s():.6f} s: {reason}")
+
+    # -- time ---------------------------------------------------------------------------------
+    def _on_receive(self, session: Session) -> None:
+        """Inside a kernel event: a frame reached `session`'s node."""
+        if session.lockstep:
+            with self._cond:
+                if self._grants.wake(session.number, WAKE_FRAME):
+                    self._woken = True
+
+    def _stop_run(self) -> bool:
+        """The kernel's predicate after each event: a grant was woken (a frame, or room)."""
+        if self._room_waiters:
+            for session in self._room_waiters:
+                if session.has_room() and self._grants.wake(session.number, WAKE_ROOM):
+                    self._woken = True
+        return self._woken
+
+    def run(
+        self,
+        end_ns: int = MAX_TIME_NS,
+        after_slice: Callable[[], bool] | None = None,
+        *,
+        slice_ns: int = RUNNER_SLICE_NS,
+        stopped: Callable[[], bool] | None = None,
+    ) -> None:
+        """Drive the kernel to `end_ns` as the clients allow. `after_slice()` is asked at every
+        `slice_ns` boundary of virtual time (the runner's, so a served bench ends where `canbench
+        run` ends it) and ends the run when it says True; so does `stopped()` (a signal)."""
+        kernel = self.kernel
+        self._stopped = stopped or (lambda: False)
+        next_check = kernel.now_ns + slice_ns if after_slice is not None else MAX_TIME_NS
+        while kernel.now_ns < end_ns and not self._stopped():
+            horizon = self._wait_horizon()
+            if horizon is None:
+                return  # closing
+            target = min(horizon, end_ns, next_check)
+            with kernel.lock:
+                self._woken = False
+                kernel.run_until_ns(max(target, kernel.now_ns), self._stop_run)
+            self._after_run()
+            if kernel.now_ns >= next_check:
+                next_check += slice_ns
+                assert after_slice is not None
+                if after_slice():
+                    return
+
+    def _wait_horizon(self) -> int | None:
+        """Block until time may run; how far (None when the server is closing)."""
+        while True:
+            stalled: list[Session] = []
+            with self._cond:
+                if self._stopping.is_set() or self._stopped():
+                    return None
+                if self._joined >= self.wait_for and self._sessions:
+                    if self._grants.lockstep_clients == 0:
+                        return self.kernel.now_ns + FREE_RUN_NS  # observers only
+                    horizon = self._grants.horizon_ns()
+                    if horizon is not None:
+                        return horizon
+                stalled = self._stalled()
+                if not stalled:
+                    self._cond.wait(_WAIT_POLL_S)
+            for session in stalled:
+                self._drop(session, f"held time {self.stall_timeout_s:g} s without a grant")
+
+    def _stalled(self) -> list[Session]:
+        now = time.monotonic()
+        return [
+            session
+            for session in self._sessions.values()
+            if session.lockstep
+            and session.holding_since is not None
+            and now - session.holding_since > self.stall_timeout_s
+        ]
+
+    def _after_run(self) -> None:
+        """End the grants the run used up and write out what each client is due."""
+        now_ns = self.kernel.now_ns
+        with self.kernel.lock, self._cond:  # pending and sends_seen move together (a SEND)
+            ended = self._grants.end_due(now_ns)
+            sessions = list(self._sessions.values())
+            for number in ended:
+                session = self._sessions[number]
+                self._room_waiters.discard(session)
+                session.holding_since = time.monotonic()
+                controller = session.controller
+                session.queue(
+                    pack([GRANTED, now_ns, controller.pending, session.sends_seen,
+                          controller.state.value])
+                )  # fmt: skip
+        for session in sessions:
+            try:
+                session.flush()
+            except OSError as exc:
+                self._drop(session, f"does not read what it is sent ({exc.strerror or exc})")
