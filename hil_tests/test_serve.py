@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import importlib.util
+import io
 import json
 import os
 import signal
@@ -35,6 +36,8 @@ from canbench.busdrivers.serve_protocol import (
 from canbench.plant.kernel import MAX_TIME_NS
 from canbench.plant.world import World
 from canbench.tools.cli import main
+from canbench.tools.recorder import DEFAULT_EPOCH_S
+from canbench.tools.replay import read_log
 from canbench.tools.serve.time_grants import UNBOUNDED, TimeGrants
 
 HERE = Path(__file__).parent
@@ -145,6 +148,39 @@ def test_a_client_killed_or_stalled_does_not_stall_the_server(tmp_path, how):
     assert f"dropped client 1 (can0-client1 on can0, lockstep) at 0.000000 s: {reason}" in (
         log.read_text()
     )
+
+
+# -- python-can's tools, unchanged ------------------------------------------------------------
+def frames_of(path: Path, epoch_s: float) -> list[tuple]:
+    """A log's frames with their timestamps in virtual microseconds from `epoch_s`."""
+    return [
+        (round((m.timestamp - epoch_s) * 1e6), m.arbitration_id, m.is_extended_id,
+         m.is_remote_frame, m.dlc, bytes(m.data), m.channel)
+        for m in read_log(path)
+    ]  # fmt: skip
+
+
+@pytest.mark.parametrize("role", ["observer", "lockstep"])
+def test_a_can_logger_process_records_a_served_gripper_run_as_the_in_process_log(tmp_path, role):
+    """`python -m can.logger` on the served wire writes, frame for frame and stamp for stamp,
+    the log `canbench run` writes of the same seed (which dates virtual zero at its epoch)."""
+    bench = ["gripper", "--seed", "3", "--duration", "0.4", "--set", "object=cube"]
+    assert main(["run", *bench, "--log", str(tmp_path / "in.log")], out=io.StringIO()) == 0
+    served = tmp_path / "served.log"
+    with processes() as started:
+        address, _ = serve(started, tmp_path, *bench)
+        extra = ["--bus-kwargs", "observer=True"] if role == "observer" else []
+        logger = subprocess.Popen(
+            [sys.executable, "-m", "can.logger", "-i", "canbench", "-c", f"can0@{address}",
+             "-f", str(served), *extra], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+        )  # fmt: skip
+        started.append(logger)
+        assert finish(started[0]) == 0  # the bench ran to its end
+        logger.send_signal(signal.SIGINT)  # the logger waits on a wire that is gone
+        assert finish(logger) == 0, logger.stderr.read()
+    want = frames_of(tmp_path / "in.log", DEFAULT_EPOCH_S)
+    assert len(want) > 500
+    assert frames_of(served, 0.0) == want
 
 
 # -- command line -------------------------------------------------------------------------------
