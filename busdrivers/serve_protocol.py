@@ -16,6 +16,7 @@ After it, messages are msgpack arrays whose first item says what they are:
                                                          without end) unless `wake` ends it first
                       [FILTERS, [[id, mask, ext], ...]]  acceptance filters ([] accepts all)
                       [FLUSH]                            abort the node's queued frames
+                      [BYE]                              leaving: send what is queued, then go
     server -> client  [FRAME, end_ns, id, data, dlc, flags]
                       [GRANTED, now_ns, tx_pending, sends_seen, error_state]
                                                          the grant is used up (or woken)
@@ -44,7 +45,7 @@ DEFAULT_ADDRESS = "tcp:127.0.0.1:29536"
 _LENGTH = struct.Struct(">I")
 
 # message kinds (small ints: one byte each in msgpack)
-SEND, GRANT, FILTERS, FLUSH = 1, 2, 3, 4
+SEND, GRANT, FILTERS, FLUSH, BYE = 1, 2, 3, 4, 5
 FRAME, GRANTED, TIME_MAP, END = 11, 12, 13, 14
 # what ends a grant before its duration
 WAKE_FRAME = 1  # a frame reached the node

@@ -32,6 +32,7 @@ import can
 from can import BusABC, BusState, CanProtocol
 
 from canbench.busdrivers.serve_protocol import (
+    BYE,
     END,
     FILTERS,
     FLUSH,
@@ -336,6 +337,8 @@ class ServedBus(BusABC):
         if self._is_shutdown:
             return
         super().shutdown()
+        with contextlib.suppress(can.CanOperationError):
+            self._write(pack([BYE]))  # the node sends what it has queued, as SocketCAN's would
         with contextlib.suppress(OSError):
             self._sock.shutdown(socket.SHUT_RDWR)
         self._sock.close()

@@ -75,9 +75,7 @@ def exchange(a: can.BusABC, b: can.BusABC, rounds: int) -> tuple[list[Record], l
 
 def _run(role: Callable[[can.BusABC, int], Record | None], channel: str, rounds: int) -> list:
     with can.Bus(interface="canbench", channel=channel) as bus:
-        records = [role(bus, i) for i in range(rounds)]
-        bus.advance(TIMEOUT_S)  # the last answer leaves the node's mailbox before it goes
-        return records
+        return [role(bus, i) for i in range(rounds)]  # what it queued last goes out after it
 
 
 def main(argv: list[str]) -> int:

@@ -183,6 +183,44 @@ def test_a_can_logger_process_records_a_served_gripper_run_as_the_in_process_log
     assert frames_of(served, 0.0) == want
 
 
+def test_can_player_replays_3600_frames_onto_a_served_wire_and_none_is_lost(tmp_path):
+    """The player only sends: its frames go out at the held instant until its TX queue is
+    full, and each send that then blocks grants time until the queue has room. On its way out
+    its node sends what it still had queued; a logger (an observer, acknowledging) gets all."""
+    source = tmp_path / "source.log"
+    with can.Logger(str(source)) as log:
+        for i in range(3600):
+            data = i.to_bytes(2, "little")[: i % 3]
+            stamp = DEFAULT_EPOCH_S + i * 0.0005
+            log(can.Message(timestamp=stamp, arbitration_id=0x100 + i % 50, data=data,
+                            is_extended_id=False))  # fmt: skip
+    played = tmp_path / "played.log"
+    with processes() as started:
+        address, log_lines = serve(started, tmp_path, "--wait", "2", "--duration", "30")
+        channel = f"can0@{address}"
+        logger = subprocess.Popen(
+            [sys.executable, "-m", "can.logger", "-i", "canbench", "-c", channel, "-f",
+             str(played), "--bus-kwargs", "observer=True"], stdout=subprocess.DEVNULL,
+        )  # fmt: skip
+        started.append(logger)
+        player = subprocess.Popen(
+            [sys.executable, "-m", "can.player", "-i", "canbench", "-c", channel, str(source)],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        started.append(player)
+        assert finish(player) == 0, player.stderr.read()
+        assert finish(started[0]) == 0
+        logger.send_signal(signal.SIGINT)
+        assert finish(logger) == 0
+    sent = [(m.arbitration_id, bytes(m.data)) for m in read_log(source)]
+    got = list(read_log(played))
+    # every frame once; queued together, a node's three mailboxes send the lowest id first
+    assert sorted((m.arbitration_id, bytes(m.data)) for m in got) == sorted(sent)
+    stamps = [m.timestamp for m in got]
+    assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
+    assert "client 2 (can0-client2 on can0, lockstep) left" in log_lines.read_text()
+
+
 # -- command line -------------------------------------------------------------------------------
 @pytest.mark.parametrize(
     ("argv", "message"),

@@ -25,6 +25,7 @@ from collections.abc import Callable
 from typing import Any, TextIO
 
 from canbench.busdrivers.serve_protocol import (
+    BYE,
     FILTERS,
     FLUSH,
     GRANT,
@@ -95,6 +96,7 @@ class Server:
         self._stopping = threading.Event()
         self._threads: list[threading.Thread] = []
         self._stopped: Callable[[], bool] = lambda: False
+        self._detach_later: list[Session] = []
         try:
             self._listener = listen(address)
         except OSError as exc:
@@ -224,7 +226,8 @@ class Server:
             reason = f"bad message: {exc}"
         except OSError as exc:
             reason = f"connection error: {exc.strerror or exc}"
-        self._drop(session, reason)
+        if session.leaving_since is None:
+            self._drop(session, reason)
 
     def _handle(self, session: Session, message: Any) -> None:
         if not isinstance(message, list) or not message:
@@ -254,8 +257,21 @@ class Server:
         elif kind == FLUSH:
             with self.kernel.lock:
                 session.controller.flush_tx()
+        elif kind == BYE:
+            self._leave(session)
         else:
             raise ProtocolError(f"unknown message kind {kind!r}")
+
+    def _leave(self, session: Session) -> None:
+        """A client says goodbye: it no longer holds time; its node stays on the wire until
+        what it queued is sent (SocketCAN sends a closed socket's queued frames too), at most
+        `stall_timeout_s` of wall time."""
+        with self._cond:
+            self._grants.leave(session.number)
+            self._room_waiters.discard(session)
+            session.leaving_since = time.monotonic()
+            session.holding_since = None
+            self._cond.notify_all()
 
     def _drop(self, session: Session, reason: str | None) -> None:
         """Take `session` off the wire and out of the grants (reason None: a closing server)."""
@@ -319,21 +335,46 @@ class Server:
     def _wait_horizon(self) -> int | None:
         """Block until time may run; how far (None when the server is closing)."""
         while True:
-            stalled: list[Session] = []
             with self._cond:
                 if self._stopping.is_set() or self._stopped():
                     return None
-                if self._joined >= self.wait_for and self._sessions:
-                    if self._grants.lockstep_clients == 0:
-                        return self.kernel.now_ns + FREE_RUN_NS  # observers only
-                    horizon = self._grants.horizon_ns()
-                    if horizon is not None:
-                        return horizon
-                stalled = self._stalled()
-                if not stalled:
+                self._drain_leavers()
+                horizon = self._horizon()
+                stalled = self._stalled() if horizon is None else []
+                if horizon is None and not stalled and not self._detach_later:
                     self._cond.wait(_WAIT_POLL_S)
             for session in stalled:
                 self._drop(session, f"held time {self.stall_timeout_s:g} s without a grant")
+            self._detach_left()
+            if horizon is not None:
+                return horizon
+
+    def _horizon(self) -> int | None:
+        """How far time may run now (cond held); None: not at all."""
+        if self._joined < self.wait_for or not self._sessions:
+            return None
+        if self._grants.lockstep_clients == 0:
+            return self.kernel.now_ns + FREE_RUN_NS  # observers and leaving clients only
+        return self._grants.horizon_ns()
+
+    def _detach_left(self) -> None:
+        while self._detach_later:
+            session = self._detach_later.pop()
+            with self.kernel.lock:
+                session.wire.detach(session.controller)
+            session.close()
+            self.log(f"{session.label} left at {session.now_s():.6f} s")
+
+    def _drain_leavers(self) -> None:
+        """Leaving clients whose frames are sent (or who waited too long) go (cond held)."""
+        now = time.monotonic()
+        for session in list(self._sessions.values()):
+            since = session.leaving_since
+            if since is not None and (
+                not session.controller.pending or now - since > self.stall_timeout_s
+            ):
+                self._sessions.pop(session.number)
+                self._detach_later.append(session)
 
     def _stalled(self) -> list[Session]:
         now = time.monotonic()

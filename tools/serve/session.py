@@ -87,6 +87,8 @@ class Session:
         self.sends_seen = 0
         #: wall instant (time.monotonic) since when this lockstep client holds time, or None
         self.holding_since: float | None = time.monotonic()
+        #: wall instant (time.monotonic) of its goodbye: it leaves once its frames are sent
+        self.leaving_since: float | None = None
         self._outbox: list[bytes] = []
         self._out_lock = threading.Lock()
         self.closed = False
