@@ -17,6 +17,9 @@ After it, messages are msgpack arrays whose first item says what they are:
                       [FILTERS, [[id, mask, ext], ...]]  acceptance filters ([] accepts all)
                       [FLUSH]                            abort the node's queued frames
                       [BYE]                              leaving: send what is queued, then go
+                      [PERIODIC, n, period_ns, duration_ns, [[id, data, dlc, flags], ...]]
+                                                         cyclic task n (replaced if running)
+                      [PERIODIC_STOP, n]
     server -> client  [FRAME, end_ns, id, data, dlc, flags]
                       [GRANTED, now_ns, tx_pending, sends_seen, error_state]
                                                          the grant is used up (or woken)
@@ -45,7 +48,7 @@ DEFAULT_ADDRESS = "tcp:127.0.0.1:29536"
 _LENGTH = struct.Struct(">I")
 
 # message kinds (small ints: one byte each in msgpack)
-SEND, GRANT, FILTERS, FLUSH, BYE = 1, 2, 3, 4, 5
+SEND, GRANT, FILTERS, FLUSH, BYE, PERIODIC, PERIODIC_STOP = 1, 2, 3, 4, 5, 6, 7
 FRAME, GRANTED, TIME_MAP, END = 11, 12, 13, 14
 # what ends a grant before its duration
 WAKE_FRAME = 1  # a frame reached the node

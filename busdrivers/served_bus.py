@@ -26,6 +26,7 @@ import threading
 import time
 import weakref
 from collections import deque
+from collections.abc import Sequence
 from typing import Any
 
 import can
@@ -54,6 +55,7 @@ from canbench.busdrivers.serve_protocol import (
     hello,
     pack,
 )
+from canbench.busdrivers.served_cyclic import ServedCyclicSendTask
 from canbench.plant.can.controller import frame_bits_of
 from canbench.plant.can.message import frame_of
 from canbench.plant.can.tx_queue_full import TxQueueFull
@@ -285,10 +287,39 @@ class ServedBus(BusABC):
         frame = _checked_frame(msg, self._can_protocol, self.channel)
         if self._pending() >= self.capacity:
             self._wait_room(timeout)
+        self._write(pack([SEND, *self.wire_frame(msg, frame)]))
+        self._sends += 1
+
+    def wire_frame(self, msg: can.Message, frame: Any = None) -> list[Any]:
+        """[id, data, dlc, flags] of a checked frame, as SEND and PERIODIC carry it."""
+        if frame is None:
+            frame = _checked_frame(msg, self._can_protocol, self.channel)
         flags = frame_flags(frame.is_extended_id, frame.is_remote_frame, frame.is_fd,
                             frame.bitrate_switch, frame.error_state_indicator)  # fmt: skip
-        self._write(pack([SEND, frame.arbitration_id, frame.data, frame.dlc, flags]))
-        self._sends += 1
+        return [frame.arbitration_id, frame.data, frame.dlc, flags]
+
+    def write(self, data: bytes) -> None:
+        """A message to the server (CanOperationError once the served wire is gone)."""
+        self._write(data)
+
+    def _send_periodic_internal(
+        self,
+        msgs: Sequence[can.Message] | can.Message,
+        period: float,
+        duration: float | None = None,
+        autostart: bool = True,
+        modifier_callback: Any = None,
+    ) -> Any:
+        """On the server's virtual clock; a `modifier_callback` runs here, so such a task is
+        python-can's own thread (on the wall clock)."""
+        if modifier_callback is not None:
+            return super()._send_periodic_internal(
+                msgs, period, duration, autostart, modifier_callback
+            )
+        task = ServedCyclicSendTask(self, msgs, period, duration)
+        if autostart:
+            task.start()
+        return task
 
     def _pending(self) -> int:
         """Frames of this node in the server's controller, at most: those it last reported,

@@ -4,6 +4,7 @@
     python serve_clients.py pong CHANNEL ROUNDS OUT.json   # waits, then answers
     python serve_clients.py hold CHANNEL                   # joins, then holds time forever
     python serve_clients.py join CHANNEL                   # joins; prints the refusal if any
+    python serve_clients.py canopen CHANNEL OUT.json       # a CiA 402 master of drive 2
 
 `ping` and `pong` write every frame they received as [timestamp, id, data hex]; `exchange` runs
 the same two roles on two in-process buses, for the reference.
@@ -78,8 +79,58 @@ def _run(role: Callable[[can.BusABC, int], Record | None], channel: str, rounds:
         return [role(bus, i) for i in range(rounds)]  # what it queued last goes out after it
 
 
+DRIVE_ID = 2
+SDO_READS = 20
+SYNC_PERIOD_S = 0.005
+
+
+def canopen_master(channel: str) -> dict[str, object]:
+    """The `canopen` library, unmodified, brings the drive to OPERATION ENABLED and reads its
+    device type by expedited SDO; every frame on the wire is kept (its own by loopback)."""
+    import canopen
+
+    from canbench.firmware.drive.app import eds_path
+
+    seen: list[tuple[float, int]] = []
+    network = canopen.Network()
+    network.connect(interface="canbench", channel=channel, receive_own_messages=True)
+    network.listeners.append(_Recorder(seen))
+    network.notifier.add_listener(network.listeners[-1])
+    try:
+        node = canopen.BaseNode402(DRIVE_ID, str(eds_path()))
+        network.add_node(node)
+        node.nmt.wait_for_heartbeat(2.0)
+        node.setup_402_state_machine()
+        node.nmt.state = "OPERATIONAL"
+        network.sync.start(SYNC_PERIOD_S)  # both on the server's virtual clock
+        node.rpdo[1].start(SYNC_PERIOD_S)
+        node.op_mode = "CYCLIC SYNCHRONOUS TORQUE"
+        node.state = "OPERATION ENABLED"
+        state = node.state
+        start = len(seen)
+        device_types = [node.sdo[0x1000].raw for _ in range(SDO_READS)]
+    finally:
+        network.sync.stop()
+        for rpdo in node.rpdo.values():
+            rpdo.stop()
+        network.disconnect()
+    return {"state": state, "device_types": device_types, "frames": seen[start:]}
+
+
+class _Recorder(can.Listener):
+    def __init__(self, seen: list[tuple[float, int]]) -> None:
+        self.seen = seen
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.seen.append((msg.timestamp, msg.arbitration_id))
+
+
 def main(argv: list[str]) -> int:
     command, channel = argv[0], argv[1]
+    if command == "canopen":
+        with open(argv[2], "w") as file:
+            json.dump(canopen_master(channel), file)
+        return 0
     if command in ("ping", "pong"):
         rounds, out = int(argv[2]), argv[3]
         role = ping_round if command == "ping" else (lambda bus, _i: pong_round(bus))

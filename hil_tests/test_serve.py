@@ -64,13 +64,15 @@ def processes() -> Iterator[list[subprocess.Popen]]:
 
 
 def serve(started: list[subprocess.Popen], tmp_path: Path, *argv: str) -> tuple[str, Path]:
-    """Start `canbench serve ... --listen unix:tmp_path/bench.sock`; the address and its log."""
+    """Start `canbench serve ... --listen unix:tmp_path/bench.sock`; the address and its log.
+    The server finds the test benches (serve_benches.py) through PYTHONPATH."""
     sock = tmp_path / "bench.sock"
     err = tmp_path / "serve.err"
+    path = os.pathsep.join(filter(None, [str(HERE), os.environ.get("PYTHONPATH")]))
     with open(err, "w") as stream:
         started.append(
             subprocess.Popen([*SERVE, *argv, "--listen", f"unix:{sock}"], stderr=stream,
-                             stdout=subprocess.DEVNULL)
+                             stdout=subprocess.DEVNULL, env={**os.environ, "PYTHONPATH": path})
         )  # fmt: skip
     deadline = time.monotonic() + START_TIMEOUT_S
     while "listening on" not in err.read_text():
@@ -219,6 +221,29 @@ def test_can_player_replays_3600_frames_onto_a_served_wire_and_none_is_lost(tmp_
     stamps = [m.timestamp for m in got]
     assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
     assert "client 2 (can0-client2 on can0, lockstep) left" in log_lines.read_text()
+
+
+def test_a_canopen_master_in_another_process_enables_a_served_drive_in_virtual_milliseconds(
+    tmp_path,
+):
+    """The `canopen` library, its Notifier thread included, drives a served DD drive to
+    OPERATION ENABLED (SYNC and RPDO1 as cyclic tasks on the server's clock); its expedited SDO
+    reads are answered within 5 virtual ms and follow each other within milliseconds: the
+    Notifier's recv grants time in paced slices beside the thread that asks."""
+    out = tmp_path / "master.json"
+    with processes() as started:
+        address, _ = serve(started, tmp_path, "serve_benches:DriveScenario")
+        master = client(started, "canopen", f"can0@{address}", str(out))
+        assert finish(master) == 0
+    result = json.loads(out.read_text())
+    assert result["state"] == "OPERATION ENABLED"
+    assert result["device_types"] == [0x00020192] * serve_clients.SDO_READS
+    requests = [t for t, can_id in result["frames"] if can_id == 0x600 + serve_clients.DRIVE_ID]
+    answers = [t for t, can_id in result["frames"] if can_id == 0x580 + serve_clients.DRIVE_ID]
+    assert len(requests) == len(answers) == serve_clients.SDO_READS
+    assert max(a - r for r, a in zip(requests, answers, strict=True)) <= 0.005
+    gaps = sorted(r - a for a, r in zip(answers[:-1], requests[1:], strict=True))
+    assert gaps[len(gaps) // 2] <= 0.02
 
 
 # -- command line -------------------------------------------------------------------------------

@@ -31,6 +31,8 @@ from canbench.busdrivers.serve_protocol import (
     GRANT,
     GRANTED,
     HANDSHAKE_TIMEOUT_S,
+    PERIODIC,
+    PERIODIC_STOP,
     PROTOCOL_VERSION,
     SEND,
     WAKE_FRAME,
@@ -45,6 +47,7 @@ from canbench.busdrivers.serve_protocol import (
     refusal,
 )
 from canbench.plant.can.controller import CanController
+from canbench.plant.can.tx_queue_full import TxQueueFull
 from canbench.plant.kernel import MAX_TIME_NS, NS_PER_S
 from canbench.plant.world import World
 from canbench.tools.serve.session import Session, filters_from_wire, frame_from_wire
@@ -236,8 +239,11 @@ class Server:
         if kind == SEND:
             frame = frame_from_wire(message)
             with self.kernel.lock:
-                session.controller.send(frame)  # ValueError, TxQueueFull: a broken client
                 session.sends_seen += 1
+                try:
+                    session.controller.send(frame)  # ValueError: a broken client
+                except TxQueueFull:  # its own periodic tasks filled the queue meanwhile
+                    self.log(f"{session.label}: TX queue full, a frame was dropped")
         elif kind == GRANT:
             _, duration_ns, wake = message
             if not (
@@ -259,6 +265,14 @@ class Server:
                 session.controller.flush_tx()
         elif kind == BYE:
             self._leave(session)
+        elif kind == PERIODIC:
+            _, number, period_ns, duration_ns, frames = message
+            cyclic = [frame_from_wire([SEND, *item]) for item in frames]
+            with self.kernel.lock:
+                session.start_periodic(number, period_ns, duration_ns, cyclic)
+        elif kind == PERIODIC_STOP:
+            with self.kernel.lock:
+                session.stop_periodic(message[1])
         else:
             raise ProtocolError(f"unknown message kind {kind!r}")
 
@@ -282,6 +296,7 @@ class Server:
             self._room_waiters.discard(session)
             self._cond.notify_all()
         with self.kernel.lock:
+            session.stop_all_periodic()
             session.wire.detach(session.controller)
         session.close()
         if reason is not None:
@@ -361,6 +376,7 @@ class Server:
         while self._detach_later:
             session = self._detach_later.pop()
             with self.kernel.lock:
+                session.stop_all_periodic()
                 session.wire.detach(session.controller)
             session.close()
             self.log(f"{session.label} left at {session.now_s():.6f} s")

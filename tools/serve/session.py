@@ -10,6 +10,7 @@ waits for the lock). A reader thread takes the client's messages.
 from __future__ import annotations
 
 import contextlib
+import itertools
 import socket
 import threading
 import time
@@ -29,8 +30,9 @@ from canbench.busdrivers.serve_protocol import (
 )
 from canbench.plant.can.controller import AcceptanceFilter, CanController
 from canbench.plant.can.message import Frame
+from canbench.plant.can.tx_queue_full import TxQueueFull
 from canbench.plant.can.wire import CanWire
-from canbench.plant.kernel import NS_PER_S
+from canbench.plant.kernel import NS_PER_S, PeriodicTask
 
 
 def frame_from_wire(item: list[Any]) -> Frame:
@@ -92,6 +94,7 @@ class Session:
         self._outbox: list[bytes] = []
         self._out_lock = threading.Lock()
         self.closed = False
+        self._periodic: dict[int, PeriodicTask] = {}
         #: called with each received frame from inside the kernel's event (the server's wake)
         self.on_receive: Callable[[Session], None] | None = None
         controller.add_rx_handler(self._on_frame)
@@ -125,6 +128,39 @@ class Session:
             data = b"".join(self._outbox)
             self._outbox.clear()
         self.sock.sendall(data)
+
+    # -- cyclic tasks (send_periodic), on the virtual clock ------------------------------------
+    def start_periodic(
+        self, number: int, period_ns: int, duration_ns: int, frames: list[Frame]
+    ) -> None:
+        """Send `frames` in turn, one every `period_ns` (for `duration_ns`, -1: without end),
+        replacing task `number` if it runs (kernel lock held)."""
+        if period_ns <= 0 or not frames:
+            raise ValueError("a cyclic task needs a positive period and a frame")
+        self.stop_periodic(number)
+        kernel = self.wire.kernel
+        end_ns = None if duration_ns < 0 else kernel.now_ns + duration_ns
+        turn = itertools.count()
+
+        def tick() -> None:
+            if end_ns is not None and kernel.now_ns > end_ns:
+                self.stop_periodic(number)
+                return
+            with contextlib.suppress(TxQueueFull):  # a full queue drops the cycle (SocketCAN)
+                self.controller.send(frames[next(turn) % len(frames)])
+
+        self._periodic[number] = kernel.every(
+            period_ns / NS_PER_S, tick, name=f"served:{self.controller.name}:{number}"
+        )
+
+    def stop_periodic(self, number: int) -> None:
+        task = self._periodic.pop(number, None)
+        if task is not None:
+            task.stop()
+
+    def stop_all_periodic(self) -> None:
+        for number in list(self._periodic):
+            self.stop_periodic(number)
 
     def has_room(self) -> bool:
         return self.controller.pending < self.capacity
