@@ -1,14 +1,18 @@
 """Bridging a simulated wire to other python-can buses, both directions, in real time."""
 
+import io
 import socket
+import threading
 import time
 
 import can
 import pytest
+from can.interfaces.udp_multicast import UdpMulticastBus
 
 from canbench.busdrivers.bridge import WireBridge
 from canbench.busdrivers.interface import CanbenchBus
 from canbench.plant.world import World
+from canbench.tools.cli import main
 
 #: TTL / hop limit 0 keeps multicast datagrams on this host (IP_MULTICAST_TTL semantics).
 LOCAL_ONLY = {"hop_limit": 0}
@@ -96,3 +100,29 @@ def test_frames_the_bridge_cannot_carry_are_counted_not_fatal():
         bridge.stop()
         ext.shutdown()
         feeder.shutdown()
+
+
+def test_the_cli_bridge_sends_to_python_cans_default_udp_multicast_group(monkeypatch, capsys):
+    """`--bridge udp_multicast` joins the group `python -m can.logger -i udp_multicast` listens
+    to (python-can's IPv6 default), and says where it sends. (Hop limit 0 here, by wrapping
+    can.Bus, so no datagram leaves this host.)"""
+    real_bus = can.Bus
+    monkeypatch.setattr(can, "Bus", lambda **kwargs: real_bus(**kwargs, **LOCAL_ONLY))
+    heard: list[can.Message] = []
+    with real_bus(interface="udp_multicast", **LOCAL_ONLY) as tool:  # the default channel
+
+        def listen() -> None:
+            deadline = time.monotonic() + 10.0
+            while time.monotonic() < deadline and len(heard) < 4:
+                if (msg := tool.recv(0.1)) is not None:
+                    heard.append(msg)
+
+        listener = threading.Thread(target=listen)
+        listener.start()
+        argv = ["run", "demo", "--duration", "0.1", "--bridge", "udp_multicast"]
+        assert main(argv, out=io.StringIO()) == 0
+        listener.join()
+    assert {m.arbitration_id for m in heard} >= {0x020, 0x021}
+    group = UdpMulticastBus.DEFAULT_GROUP_IPv6
+    err = capsys.readouterr().err
+    assert f"canbench: bridging wire can0 to udp_multicast channel {group}\n" in err

@@ -458,7 +458,7 @@ def open_external_bus(interface: str, channel: str | None) -> can.BusABC:
     if channel is None and interface == "udp_multicast":
         from can.interfaces.udp_multicast import UdpMulticastBus
 
-        channel = UdpMulticastBus.DEFAULT_GROUP_IPv4  # IPv4 works where IPv6 multicast does not
+        channel = UdpMulticastBus.DEFAULT_GROUP_IPv6  # python-can's default: its tools' group
     kwargs: dict[str, Any] = {"interface": interface}
     if channel is not None:
         kwargs["channel"] = channel
@@ -468,6 +468,15 @@ def open_external_bus(interface: str, channel: str | None) -> can.BusABC:
         where = f"{interface}:{channel}" if channel else interface
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise BridgeError(f"cannot open bus {where}: {reason}") from None
+
+
+def bridge_target(interface: str, channel: str | None) -> str:
+    """Where a bridge sends, as a python-can tool would name it (`-i ... -c ...`)."""
+    if interface == "udp_multicast" and channel is None:
+        from can.interfaces.udp_multicast import UdpMulticastBus
+
+        channel = UdpMulticastBus.DEFAULT_GROUP_IPv6
+    return f"{interface} channel {channel}" if channel else f"{interface} (its default channel)"
 
 
 def start_bridge(
@@ -484,6 +493,9 @@ def start_bridge(
     except Exception:
         external.shutdown()
         raise
+    sys.stderr.write(
+        f"canbench: bridging wire {wire.name} to {bridge_target(interface, channel)}\n"
+    )
 
     def close() -> None:
         try:
