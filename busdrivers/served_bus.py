@@ -15,6 +15,11 @@ time, and what it sends goes out at the held instant. A bus that more than one t
 rule (`busdrivers.interface`): the other thread's answer goes out within a slice of when it acts.
 An observer (`observer=True`: loggers, viewers) grants nothing and holds nothing: frames stream
 to it and `recv(timeout)` waits `timeout` seconds of wall time.
+
+In real time (`canbench serve --realtime`) the server paces and every client simply sends and
+receives: `recv(timeout)` waits `timeout / rate` of wall time, frames arrive at their
+end-of-frame instant on the wall clock, stamped in virtual time; `unix_time(stamp)` maps a stamp
+to the Unix time it stands for, from the mapping the server publishes (`time_map`).
 """
 
 from __future__ import annotations
@@ -129,6 +134,8 @@ class ServedBus(BusABC):
         self.now_ns = welcome["now_ns"]
         self.mode = welcome["mode"]
         self.capacity = welcome["capacity"]
+        self.realtime = self.mode == "realtime"
+        self.rate = float(welcome.get("rate") or 1.0)
         self.channel = f"{self.wire}@{address}"
         self.channel_info = f"canbench wire {self.wire} served at {address} ({self.bitrate} bit/s)"
         super().__init__(channel=self.channel, can_filters=can_filters, **kwargs)
@@ -230,6 +237,8 @@ class ServedBus(BusABC):
             time.sleep(timeout if timeout is not None else 1.0)  # the wire is gone: idle
         elif self.observer:
             self._wait_wall(timeout)
+        elif self.realtime:
+            self._wait_wall(None if timeout is None else timeout / self.rate)
         elif self._threaded():
             self._grant_in_slices(timeout)
         else:
@@ -272,8 +281,8 @@ class ServedBus(BusABC):
     def advance(self, seconds: float) -> None:
         """Grant `seconds` of virtual time outright (frames that arrive meanwhile are kept)."""
         self._check_open()
-        if self.observer:
-            raise can.CanOperationError(f"{self.channel}: an observer grants no time")
+        if self.observer or self.realtime:
+            raise can.CanOperationError(f"{self.channel}: only a lockstep client grants time")
         if not seconds >= 0:
             raise ValueError(f"advance needs a non-negative duration, got {seconds}")
         self._grant(round(seconds * NS_PER_S), 0)
@@ -285,7 +294,7 @@ class ServedBus(BusABC):
         self._check_open()
         self._note_thread()
         frame = _checked_frame(msg, self._can_protocol, self.channel)
-        if self._pending() >= self.capacity:
+        if not self.realtime and self._pending() >= self.capacity:
             self._wait_room(timeout)
         self._write(pack([SEND, *self.wire_frame(msg, frame)]))
         self._sends += 1
@@ -354,6 +363,13 @@ class ServedBus(BusABC):
     @state.setter
     def state(self, new_state: BusState) -> None:
         raise NotImplementedError("canbench buses are always active participants on the wire")
+
+    def unix_time(self, timestamp: float) -> float | None:
+        """Real time: the Unix time a virtual timestamp stands for (the server's mapping)."""
+        if self.time_map is None:
+            return None
+        virtual_ns, unix_s, rate = self.time_map
+        return unix_s + (timestamp - virtual_ns / NS_PER_S) / rate
 
     @property
     def ended(self) -> str | None:

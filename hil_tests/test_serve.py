@@ -152,6 +152,41 @@ def test_a_client_killed_or_stalled_does_not_stall_the_server(tmp_path, how):
     )
 
 
+def test_in_real_time_two_clients_exchange_with_virtual_stamps(tmp_path):
+    """`--realtime`: the server paces, the same two scripts send and receive without any
+    grant; every frame arrives, stamped in virtual time, in order."""
+    rounds = 50
+    with processes() as started:
+        address, log = serve(started, tmp_path, "--realtime", "--wait", "2", "--duration", "20")
+        channel = f"can0@{address}"
+        pong = client(started, "pong", channel, str(rounds), str(tmp_path / "pong.json"))
+        ping = client(started, "ping", channel, str(rounds), str(tmp_path / "ping.json"))
+        assert finish(ping) == 0 and finish(pong) == 0
+    pings = json.loads((tmp_path / "ping.json").read_text())
+    pongs = json.loads((tmp_path / "pong.json").read_text())
+    assert None not in pings and None not in pongs
+    assert [p[1] for p in pings] == [0x200 + (0x100 + i % 7) % 16 for i in range(rounds)]
+    stamps = sorted([p[0] for p in pings] + [p[0] for p in pongs])
+    assert stamps == [t for pair in zip([p[0] for p in pongs], [p[0] for p in pings],
+                                        strict=True) for t in pair]  # fmt: skip
+    assert "listening on" in log.read_text() and "(realtime at 1x" in log.read_text()
+
+
+def test_a_real_time_client_maps_virtual_stamps_to_unix_time(tmp_path):
+    with processes() as started:
+        address, _ = serve(started, tmp_path, "demo", "--realtime", "--duration", "20")
+        with can.Bus(interface="canbench", channel=f"can0@{address}") as bus:
+            for _ in range(20):  # the mapping is published once the pacer has anchored it
+                msg = bus.recv(2.0)
+                if bus.time_map is not None:
+                    break
+            assert msg is not None and msg.arbitration_id in (0x020, 0x021)
+            assert msg.timestamp < 2.0  # virtual: seconds since the bench started
+            unix = bus.unix_time(msg.timestamp)
+            assert unix is not None and abs(unix - time.time()) < 5.0
+            assert bus.time_map[2] == 1.0
+
+
 # -- python-can's tools, unchanged ------------------------------------------------------------
 def frames_of(path: Path, epoch_s: float) -> list[tuple]:
     """A log's frames with their timestamps in virtual microseconds from `epoch_s`."""

@@ -1,12 +1,15 @@
 """`canbench serve`, registered by tools/cli.py: a bench (or bare wires) that other processes join.
 
     canbench serve [SCENARIO] [--set KEY=VALUE]... [--seed N] [--duration S]
-                   [--listen ADDRESS] [--token TOKEN] [--wait N] [--stall-timeout S]
+                   [--listen ADDRESS] [--token TOKEN] [--realtime [RATE]] [--wait N]
+                   [--stall-timeout S]
                    [--wire NAME[:BITRATE]]... [--log FILE] [--summary FILE.json]
 
 ADDRESS is `unix:/ABSOLUTE/PATH` or `tcp:HOST:PORT`, as clients name it in their channel
 (`can0@unix:/tmp/bench.sock`). Virtual time starts once `--wait` clients have joined (1), and runs
-in lockstep: as far as every lockstep client has granted. A TCP address other than loopback
+in lockstep: as far as every lockstep client has granted; with `--realtime` the server paces it
+to the wall clock and clients simply send and receive (timestamps stay virtual; every client is
+told which Unix time a virtual instant stands for). A TCP address other than loopback
 needs a token (`--token` or the CANBENCH_TOKEN environment variable), which every client must
 present; over plain TCP anyone on the path can read it (use a Unix socket or an SSH tunnel).
 """
@@ -87,6 +90,11 @@ def add_serve_command(commands: Any, key_value: Any, handler: Callable[..., int]
         help=f"unix:/PATH or tcp:HOST:PORT ({DEFAULT_ADDRESS})",
     )
     serve.add_argument("--token", help=f"every client must present it (or ${TOKEN_ENV})")
+    serve.add_argument(
+        "--realtime", type=_seconds, nargs="?", const=1.0, metavar="RATE",
+        help="pace virtual time to the wall clock (RATE times real time, default 1): clients "
+        "send and receive without granting time",
+    )  # fmt: skip
     serve.add_argument("--wait", type=_count, default=1, metavar="N",
                        help="clients to wait for before time starts (1)")  # fmt: skip
     serve.add_argument(
@@ -111,6 +119,7 @@ def make_server(world: World, args: argparse.Namespace, log: TextIO | None = Non
         token=token,
         wait_for=args.wait,
         stall_timeout_s=args.stall_timeout,
+        realtime_rate=args.realtime,
         log=log,
     )
 

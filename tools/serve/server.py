@@ -35,6 +35,7 @@ from canbench.busdrivers.serve_protocol import (
     PERIODIC_STOP,
     PROTOCOL_VERSION,
     SEND,
+    TIME_MAP,
     WAKE_FRAME,
     WAKE_ROOM,
     Address,
@@ -49,6 +50,7 @@ from canbench.busdrivers.serve_protocol import (
 from canbench.plant.can.controller import CanController
 from canbench.plant.can.tx_queue_full import TxQueueFull
 from canbench.plant.kernel import MAX_TIME_NS, NS_PER_S
+from canbench.plant.realtime import RealtimePacer
 from canbench.plant.world import World
 from canbench.tools.serve.session import Session, filters_from_wire, frame_from_wire
 from canbench.tools.serve.time_grants import UNBOUNDED, TimeGrants
@@ -59,6 +61,8 @@ FREE_RUN_NS = 20_000_000
 _WAIT_POLL_S = 0.1
 MAX_FILTERS = 4096
 RUNNER_SLICE_NS = 50_000_000  # tools.runner.SLICE_S
+#: real time: the pacer's slice (a frame still goes out at its own instant, see Session)
+REALTIME_SLICE_S = 0.001
 
 
 class ServeError(ValueError):
@@ -76,6 +80,7 @@ class Server:
         token: str | None = None,
         wait_for: int = 1,
         stall_timeout_s: float = DEFAULT_STALL_TIMEOUT_S,
+        realtime_rate: float | None = None,
         log: TextIO | None = None,
     ) -> None:
         if not address.local and not token:
@@ -88,6 +93,8 @@ class Server:
         self.token = token or None
         self.wait_for = wait_for
         self.stall_timeout_s = stall_timeout_s
+        self.realtime_rate = realtime_rate
+        self.mode = "lockstep" if realtime_rate is None else "realtime"
         self._log_stream = log or sys.stderr
         self._grants = TimeGrants()
         self._cond = threading.Condition()
@@ -100,6 +107,8 @@ class Server:
         self._threads: list[threading.Thread] = []
         self._stopped: Callable[[], bool] = lambda: False
         self._detach_later: list[Session] = []
+        #: real time, once paced: (virtual ns, its Unix time, rate), sent to every client
+        self._time_map: tuple[int, float, float] | None = None
         try:
             self._listener = listen(address)
         except OSError as exc:
@@ -112,7 +121,8 @@ class Server:
     # -- lifecycle ----------------------------------------------------------------------------
     def start(self) -> None:
         self._accept_thread.start()
-        self.log(f"listening on {self.address} (lockstep, protocol {PROTOCOL_VERSION})")
+        pace = "" if self.realtime_rate is None else f" at {self.realtime_rate:g}x"
+        self.log(f"listening on {self.address} ({self.mode}{pace}, protocol {PROTOCOL_VERSION})")
 
     def close(self, reason: str = "the served bench ended") -> None:
         """Tell every client the bench ended, close every connection and the listener."""
@@ -190,31 +200,41 @@ class Server:
         if len(filters) > MAX_FILTERS:
             raise ValueError(f"at most {MAX_FILTERS} filters")
         controller.set_filters(filters_from_wire(filters))
-        session = Session(number, sock, reader, wire, controller, hello.get("role", "lockstep"))
+        role = hello.get("role", "lockstep") if self.realtime_rate is None else "realtime"
+        session = Session(number, sock, reader, wire, controller, role)
         session.on_receive = self._on_receive
-        with self.kernel.lock:
+        if self.realtime_rate is not None:
+            session.due_of = self._wall_of
+        sock.settimeout(self.stall_timeout_s)  # a send the client does not take in time fails
+        with self.kernel.lock:  # the welcome goes first, before any frame of the wire's
             wire.attach(controller)  # ValueError for a node name taken
+            now_ns = self.kernel.now_ns
+            sock.sendall(pack(self._welcome(session, now_ns)))  # small: the buffer takes it
             with self._cond:
                 self._sessions[number] = session
                 if session.lockstep:
                     self._grants.join(number)
                 self._joined += 1
                 self._cond.notify_all()
-            now_ns = self.kernel.now_ns
-        welcome = {
-            "ok": True,
-            "version": PROTOCOL_VERSION,
-            "wire": wire.name,
-            "node": controller.name,
-            "bitrate": wire.bitrate_bps,
-            "now_ns": now_ns,
-            "mode": "lockstep",
-            "capacity": session.capacity,
-        }
-        sock.settimeout(self.stall_timeout_s)  # a send the client does not take in time fails
-        sock.sendall(pack(welcome))
+        if self.realtime_rate is not None:
+            if self._time_map is not None:
+                session.queue_timed(0.0, pack([TIME_MAP, *self._time_map]), first=True)
+            session.start_timed_sender(self._drop)
         self.log(f"{session.label} joined at {now_ns / NS_PER_S:.6f} s")
         return session
+
+    def _welcome(self, session: Session, now_ns: int) -> dict[str, Any]:
+        return {
+            "ok": True,
+            "version": PROTOCOL_VERSION,
+            "wire": session.wire.name,
+            "node": session.controller.name,
+            "bitrate": session.wire.bitrate_bps,
+            "now_ns": now_ns,
+            "mode": self.mode,
+            "rate": self.realtime_rate,
+            "capacity": session.capacity,
+        }
 
     def _serve_client(self, session: Session) -> None:
         """The reader thread of one client, until it leaves or breaks the protocol."""
@@ -253,7 +273,7 @@ class Server:
             with self._cond:
                 self._grants.grant(session.number, self.kernel.now_ns, duration_ns, int(wake))
                 session.holding_since = None
-                if wake & WAKE_ROOM:
+                if wake & WAKE_ROOM and session.lockstep:
                     self._room_waiters.add(session)
                 self._cond.notify_all()
         elif kind == FILTERS:
@@ -331,6 +351,9 @@ class Server:
         run` ends it) and ends the run when it says True; so does `stopped()` (a signal)."""
         kernel = self.kernel
         self._stopped = stopped or (lambda: False)
+        if self.realtime_rate is not None:
+            self._run_realtime(end_ns, after_slice, slice_ns)
+            return
         next_check = kernel.now_ns + slice_ns if after_slice is not None else MAX_TIME_NS
         while kernel.now_ns < end_ns and not self._stopped():
             horizon = self._wait_horizon()
@@ -347,6 +370,54 @@ class Server:
                 if after_slice():
                     return
 
+    # -- real time ----------------------------------------------------------------------------
+    def _run_realtime(
+        self, end_ns: int, after_slice: Callable[[], bool] | None, slice_ns: int
+    ) -> None:
+        """Pace the kernel to the wall clock once `wait_for` clients joined; clients send
+        and receive at will, each frame written at its end-of-frame instant."""
+        kernel = self.kernel
+        while True:
+            with self._cond:
+                if self._stopping.is_set() or self._stopped():
+                    return
+                if self._joined >= self.wait_for:
+                    break
+                self._cond.wait(_WAIT_POLL_S)
+        assert self.realtime_rate is not None
+        pacer = self.world.pacer = RealtimePacer(kernel, self.realtime_rate, REALTIME_SLICE_S)
+        checks = {"next": kernel.now_ns + slice_ns, "slices": 0}
+
+        def on_slice() -> None:
+            checks["slices"] += 1
+            if checks["slices"] == 1:  # the pacer anchors its mapping after the first slice
+                self._publish_time_map(pacer)
+            with self._cond:
+                self._drain_leavers()
+            self._detach_left()
+            if self._stopping.is_set() or self._stopped():
+                pacer.stop()
+            elif after_slice is not None and kernel.now_ns >= checks["next"]:
+                checks["next"] += slice_ns
+                if after_slice():
+                    pacer.stop()
+
+        pacer.on_slice = on_slice
+        pacer.run_for((end_ns - kernel.now_ns) / NS_PER_S)
+
+    def _wall_of(self, time_ns: int) -> float:
+        pacer = self.world.pacer
+        return pacer.wall_of(time_ns) if pacer is not None and pacer.pacing else 0.0
+
+    def _publish_time_map(self, pacer: RealtimePacer) -> None:
+        """Tell every client which Unix instant a virtual one stands for (and the rate)."""
+        now_ns = self.kernel.now_ns
+        unix_s = pacer.wall_of(now_ns) + (time.time() - time.perf_counter())
+        self._time_map = (now_ns, unix_s, pacer.rate)
+        for session in list(self._sessions.values()):
+            session.queue_timed(0.0, pack([TIME_MAP, *self._time_map]), first=True)
+
+    # -- lockstep -----------------------------------------------------------------------------
     def _wait_horizon(self) -> int | None:
         """Block until time may run; how far (None when the server is closing)."""
         while True:

@@ -14,6 +14,7 @@ import itertools
 import socket
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -95,6 +96,11 @@ class Session:
         self._out_lock = threading.Lock()
         self.closed = False
         self._periodic: dict[int, PeriodicTask] = {}
+        #: real time: the wall instant of a virtual one (see `start_timed_sender`)
+        self.due_of: Callable[[int], float] | None = None
+        self._timed: deque[tuple[float, bytes]] = deque()
+        self._timed_ready = threading.Condition()
+        self._on_broken: Callable[[Session, str], None] | None = None
         #: called with each received frame from inside the kernel's event (the server's wake)
         self.on_receive: Callable[[Session], None] | None = None
         controller.add_rx_handler(self._on_frame)
@@ -112,13 +118,55 @@ class Session:
             frame.bitrate_switch,
             frame.error_state_indicator,
         )
-        self.queue(pack([FRAME, end_ns, frame.arbitration_id, frame.data, frame.dlc, flags]))
+        data = pack([FRAME, end_ns, frame.arbitration_id, frame.data, frame.dlc, flags])
+        if self.due_of is not None:
+            self.queue_timed(self.due_of(end_ns), data)
+        else:
+            self.queue(data)
         if self.on_receive is not None:
             self.on_receive(self)
 
     def queue(self, data: bytes) -> None:
         with self._out_lock:
             self._outbox.append(data)
+
+    # -- real time: each frame written when the wall clock reaches its end of frame ------------
+    def start_timed_sender(self, on_broken: Callable[[Session, str], None]) -> None:
+        """Frames go out from a thread of their own at `due_of(end_ns)` (a `perf_counter`
+        instant: the pacer runs a slice ahead of the wall clock), from the moment it is set."""
+        self._on_broken = on_broken
+        self._sender = threading.Thread(
+            target=self._send_due, name=f"canbench-serve-out-{self.number}", daemon=True
+        )
+        self._sender.start()
+
+    def queue_timed(self, due: float, data: bytes, *, first: bool = False) -> None:
+        """Write `data` at the `perf_counter` instant `due` (`first`: now, before the rest)."""
+        with self._timed_ready:
+            if first:
+                self._timed.appendleft((0.0, data))
+            else:
+                self._timed.append((due, data))
+            self._timed_ready.notify()
+
+    def _send_due(self) -> None:
+        while not self.closed:
+            with self._timed_ready:
+                if not self._timed:
+                    self._timed_ready.wait(0.1)
+                    continue
+                due, data = self._timed[0]
+                wait = due - time.perf_counter()
+                if wait > 0:
+                    self._timed_ready.wait(wait)
+                    continue
+                self._timed.popleft()
+            try:
+                self.sock.sendall(data)
+            except OSError as exc:
+                if not self.closed and self._on_broken is not None:
+                    self._on_broken(self, f"does not read what it is sent ({exc.strerror or exc})")
+                return
 
     def flush(self) -> None:
         """Write what is queued; OSError (a timeout included) if the client does not take it."""
@@ -172,6 +220,8 @@ class Session:
         if self.closed:
             return
         self.closed = True
+        with self._timed_ready:
+            self._timed_ready.notify()
         with contextlib.suppress(OSError):
             self.sock.shutdown(socket.SHUT_RDWR)
         self.sock.close()
