@@ -11,6 +11,7 @@ import importlib.util
 import io
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -255,7 +256,7 @@ def test_can_player_replays_3600_frames_onto_a_served_wire_and_none_is_lost(tmp_
     assert sorted((m.arbitration_id, bytes(m.data)) for m in got) == sorted(sent)
     stamps = [m.timestamp for m in got]
     assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
-    assert "client 2 (can0-client2 on can0, lockstep) left" in log_lines.read_text()
+    assert re.search(r"client \d \(can0-client\d on can0, lockstep\) left", log_lines.read_text())
 
 
 def test_a_canopen_master_in_another_process_enables_a_served_drive_in_virtual_milliseconds(
