@@ -69,6 +69,7 @@ from canbench.plant.world import THREADED_LOCKSTEP_RATE
 
 THREADED_SLICE_NS = 1_000_000  # as busdrivers.interface's
 UNBOUNDED = -1
+MAX_HELD_MESSAGES = 256
 STATES = {"error-active": BusState.ACTIVE, "error-passive": BusState.PASSIVE,
           "bus-off": BusState.ERROR}  # fmt: skip
 
@@ -105,6 +106,8 @@ class ServedBus(BusABC):
         self._read_lock = threading.Lock()
         self._grant_lock = threading.Lock()
         self._write_lock = threading.Lock()
+        self._held: list[bytes] = []  # lockstep SENDs not yet written (see `_write`)
+        self._sock_timeout: float | None = None
         self._threads: weakref.WeakSet[threading.Thread] = weakref.WeakSet()
         self._threads_lock = threading.Lock()
         self._ended: str | None = None
@@ -135,6 +138,7 @@ class ServedBus(BusABC):
         self.mode = welcome["mode"]
         self.capacity = welcome["capacity"]
         self.realtime = self.mode == "realtime"
+        self._lockstep = not (self.realtime or self.observer)
         self.rate = float(welcome.get("rate") or 1.0)
         self.channel = f"{self.wire}@{address}"
         self.channel_info = f"canbench wire {self.wire} served at {address} ({self.bitrate} bit/s)"
@@ -166,8 +170,9 @@ class ServedBus(BusABC):
         if self._ended is not None:
             return False
         with self._read_lock:
-            if not self._reader.buffered():
-                self._sock.settimeout(wall_timeout)
+            if not self._reader.buffered() and wall_timeout != self._sock_timeout:
+                self._sock.settimeout(wall_timeout)  # a syscall: only when it changes
+                self._sock_timeout = wall_timeout
             try:
                 message = self._reader.read()
             except (TimeoutError, BlockingIOError):
@@ -175,8 +180,6 @@ class ServedBus(BusABC):
             except (OSError, ProtocolError) as exc:
                 self._ended = f"the connection to {self.address} was lost ({exc})"
                 return False
-            finally:
-                self._sock.settimeout(None)
         self._dispatch(message)
         return True
 
@@ -207,11 +210,19 @@ class ServedBus(BusABC):
             while not self._granted and self._ended is None:
                 self._read_one(None)
 
-    def _write(self, data: bytes) -> None:
+    def _write(self, data: bytes, *, hold: bool = False) -> None:
+        """Send `data`, after whatever is held. `hold` (a lockstep SEND) keeps it back until
+        the next message: the client holds time until it grants, so the server queues the
+        frame at the same instant either way, and a frame and its grant cost one write."""
         if self._ended is not None:
             raise can.CanOperationError(f"{self.channel}: {self._ended}")
         try:
             with self._write_lock:
+                self._held.append(data)
+                if hold and len(self._held) < MAX_HELD_MESSAGES:
+                    return
+                data = b"".join(self._held)
+                self._held.clear()
                 self._sock.sendall(data)
         except OSError as exc:
             self._ended = f"the connection to {self.address} was lost ({exc.strerror or exc})"
@@ -296,7 +307,7 @@ class ServedBus(BusABC):
         frame = _checked_frame(msg, self._can_protocol, self.channel)
         if not self.realtime and self._pending() >= self.capacity:
             self._wait_room(timeout)
-        self._write(pack([SEND, *self.wire_frame(msg, frame)]))
+        self._write(pack([SEND, *self.wire_frame(msg, frame)]), hold=self._lockstep)
         self._sends += 1
 
     def wire_frame(self, msg: can.Message, frame: Any = None) -> list[Any]:
