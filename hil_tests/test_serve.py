@@ -173,6 +173,22 @@ def test_in_real_time_two_clients_exchange_with_virtual_stamps(tmp_path):
     assert "listening on" in log.read_text() and "(realtime at 1x" in log.read_text()
 
 
+def test_advance_grants_virtual_time_outright_and_keeps_what_arrives(tmp_path):
+    """On the served demo bench (a 100 Hz sensor and its echo), `advance(0.1)` lets 0.1 s of
+    virtual time pass: the frames of that stretch wait in the bus, stamped within it."""
+    with processes() as started:
+        address, _ = serve(started, tmp_path, "demo", "--duration", "5")
+        with can.Bus(interface="canbench", channel=f"can0@{address}") as bus:
+            bus.advance(0.1)
+            frames = list(iter(lambda: bus.recv(0), None))
+            assert bus.state is can.BusState.ACTIVE
+            assert len(frames) >= 19  # ten sensor frames and their echoes, at least
+            assert all(0 < m.timestamp <= 0.1 for m in frames)
+            assert {m.arbitration_id for m in frames} == {0x020, 0x021}
+            later = bus.recv(1.0)
+            assert later is not None and later.timestamp > 0.1
+
+
 def test_a_real_time_client_maps_virtual_stamps_to_unix_time(tmp_path):
     with processes() as started:
         address, _ = serve(started, tmp_path, "demo", "--realtime", "--duration", "20")

@@ -14,6 +14,7 @@
     canbench convert IN OUT
     canbench replay LOG [--fast] [--channel NAME] [--bitrate BPS] [--realtime [RATE]]
                  [--bridge INTERFACE[:CHANNEL]] [--log FILE]
+    canbench serve [SCENARIO] [--listen ADDRESS] [--token T] [--realtime [RATE]] [--wait N] ...
 
 Every error a user can cause (unknown scenario, bad parameter or option, unreadable log,
 unknown interface) is one line `canbench: error: ...` and exit code 2; a run ended by SIGINT
