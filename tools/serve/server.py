@@ -333,7 +333,7 @@ class Server:
     def _stop_run(self) -> bool:
         """The kernel's predicate after each event: a grant was woken (a frame, or room)."""
         if self._room_waiters:
-            for session in self._room_waiters:
+            for session in tuple(self._room_waiters):  # a drop may change it meanwhile
                 if session.has_room() and self._grants.wake(session.number, WAKE_ROOM):
                     self._woken = True
         return self._woken
