@@ -3,6 +3,7 @@
     python serve_clients.py ping CHANNEL ROUNDS OUT.json   # sends, then waits for the answer
     python serve_clients.py pong CHANNEL ROUNDS OUT.json   # waits, then answers
     python serve_clients.py hold CHANNEL                   # joins, then holds time forever
+    python serve_clients.py stare CHANNEL                  # joins as an observer, never reads
     python serve_clients.py join CHANNEL                   # joins; prints the refusal if any
     python serve_clients.py canopen CHANNEL OUT.json       # a CiA 402 master of drive 2
 
@@ -139,12 +140,12 @@ def main(argv: list[str]) -> int:
             json.dump(records, file)
         return 0
     try:
-        bus = can.Bus(interface="canbench", channel=channel)
+        bus = can.Bus(interface="canbench", channel=channel, observer=command == "stare")
     except can.CanInitializationError as exc:
         print(exc)
         return 2
     print("joined", flush=True)
-    if command == "hold":
+    if command in ("hold", "stare"):
         time.sleep(3600)
     bus.shutdown()
     return 0

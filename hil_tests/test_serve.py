@@ -298,6 +298,32 @@ def test_a_canopen_master_in_another_process_enables_a_served_drive_in_virtual_m
     assert gaps[len(gaps) // 2] <= 0.02
 
 
+def test_an_observer_that_does_not_read_is_dropped_and_the_bench_goes_on(tmp_path):
+    """An observer never holds time, but one that leaves its frames unread past the stall
+    timeout is dropped (the server's writes to it time out); the logger beside it gets the
+    whole run, which ends at its duration."""
+    bench = ["demo", "--duration", "5", "--set", "rate_hz=5000"]
+    served = tmp_path / "served.log"
+    with processes() as started:
+        address, log = serve(started, tmp_path, *bench, "--wait", "2", "--stall-timeout", "1")
+        channel = f"can0@{address}"
+        starer = client(started, "stare", channel, stdout=subprocess.PIPE, text=True)
+        assert starer.stdout.readline() == "joined\n"
+        logger = subprocess.Popen(
+            [sys.executable, "-m", "can.logger", "-i", "canbench", "-c", channel, "-f",
+             str(served), "--bus-kwargs", "observer=True"], stdout=subprocess.DEVNULL,
+        )  # fmt: skip
+        started.append(logger)
+        assert finish(started[0]) == 0  # the bench ran to its end
+        logger.send_signal(signal.SIGINT)
+        assert finish(logger) == 0
+    text = log.read_text()
+    assert "dropped client 1 (can0-client1 on can0, observer)" in text
+    assert "does not read what it is sent" in text
+    stamps = [m.timestamp for m in read_log(served)]
+    assert len(stamps) > 20_000 and stamps[-1] > 4.9  # the 500 kbit/s wire kept full
+
+
 # -- command line -------------------------------------------------------------------------------
 @pytest.mark.parametrize(
     ("argv", "message"),

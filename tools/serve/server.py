@@ -238,11 +238,14 @@ class Server:
 
     def _serve_client(self, session: Session) -> None:
         """The reader thread of one client, until it leaves or breaks the protocol."""
-        session.sock.settimeout(None)
         reason = "the connection was closed"
         try:
             while not session.closed:
-                self._handle(session, session.reader.read())
+                try:  # the socket keeps the stall timeout, for the server's writes
+                    message = session.reader.read()
+                except TimeoutError:
+                    continue  # an idle client is no fault
+                self._handle(session, message)
         except ProtocolError as exc:
             reason = str(exc)
         except (ValueError, TypeError, IndexError) as exc:
