@@ -110,6 +110,7 @@ class ServedBus(BusABC):
         self._sock_timeout: float | None = None
         self._threads: weakref.WeakSet[threading.Thread] = weakref.WeakSet()
         self._threads_lock = threading.Lock()
+        self._last_thread: threading.Thread | None = None
         self._ended: str | None = None
         self._granted = False  # a GRANTED arrived for the grant in flight
         self.now_ns = 0
@@ -265,10 +266,16 @@ class ServedBus(BusABC):
             self._read_one(left)
 
     def _note_thread(self) -> None:
+        current = threading.current_thread()
+        if current is self._last_thread:
+            return  # the usual case, a call per frame: no lock
         with self._threads_lock:  # a WeakSet changed while another thread iterates it raises
-            self._threads.add(threading.current_thread())
+            self._threads.add(current)
+            self._last_thread = current
 
     def _threaded(self) -> bool:
+        if len(self._threads) < 2:
+            return False
         with self._threads_lock:
             return sum(1 for thread in self._threads if thread.is_alive()) > 1
 
