@@ -14,6 +14,7 @@
     canbench convert IN OUT
     canbench replay LOG [--fast] [--channel NAME] [--bitrate BPS] [--realtime [RATE]]
                  [--bridge INTERFACE[:CHANNEL]] [--log FILE]
+    canbench serve [SCENARIO] [--listen ADDRESS] [--token T] [--realtime [RATE]] [--wait N] ...
 
 Every error a user can cause (unknown scenario, bad parameter or option, unreadable log,
 unknown interface) is one line `canbench: error: ...` and exit code 2; a run ended by SIGINT
@@ -56,6 +57,7 @@ from canbench.tools.recorder import LogWriteError, WireRecorder
 from canbench.tools.replay import LogReadError, LogReplayer, ReplayReport, read_log
 from canbench.tools.scenario import ScenarioError, check_duration, settings
 from canbench.tools.scenarios import load_scenario, scenario_names
+from canbench.tools.serve.command import SERVE_ERRORS, add_serve_command
 from canbench.tools.sweep.command import (
     SWEEP_ERRORS,
     add_from_sweep_options,
@@ -93,6 +95,7 @@ USER_ERRORS = (
     LogStatsError,
     DbcError,
     *SWEEP_ERRORS,
+    *SERVE_ERRORS,
     PlanError,
     OutputPathError,
     BitrateUnknown,
@@ -278,6 +281,7 @@ def build_parser() -> argparse.ArgumentParser:
     replay.set_defaults(handler=cmd_replay)
     add_sweep_command(commands, key_value)
     add_plan_command(commands)
+    add_serve_command(commands, key_value, cmd_serve)
     return parser
 
 
@@ -405,6 +409,36 @@ def _text(value: Any) -> str:
     return str(value)
 
 
+# -- serve -------------------------------------------------------------------------------------
+def cmd_serve(args: argparse.Namespace, out: TextIO) -> int:
+    """`canbench serve`: a scenario through the runner (its log, summary and signals), with the
+    server driving virtual time; or bare wires."""
+    from canbench.tools.runner import RunOptions, run_scenario
+    from canbench.tools.serve.command import serve_bare_wires, serving_driver
+
+    if args.scenario is None:
+        return serve_bare_wires(args, out)
+    if args.wires:
+        raise CliError("--wire is for bare wires: a scenario brings its own")
+    load_scenario(args.scenario)
+    params = settings(args.params)
+    if args.duration is not None:
+        check_duration(args.duration)
+    options = RunOptions(
+        scenario=args.scenario,
+        duration_s=args.duration,
+        seed=0 if args.seed is None else args.seed,
+        params=params,
+        log_path=args.log,
+        summary_path=args.summary,
+        signals_end_process=True,
+        driver=serving_driver(args),
+    )
+    summary = run_scenario(options)
+    out.write(format_summary(summary) + "\n")
+    return SIGNAL_EXIT_CODES.get(summary.get("signal") or "", EXIT_OK)
+
+
 # -- bridge ------------------------------------------------------------------------------------
 def _check_bridge_available() -> None:
     try:
@@ -425,7 +459,7 @@ def open_external_bus(interface: str, channel: str | None) -> can.BusABC:
     if channel is None and interface == "udp_multicast":
         from can.interfaces.udp_multicast import UdpMulticastBus
 
-        channel = UdpMulticastBus.DEFAULT_GROUP_IPv4  # IPv4 works where IPv6 multicast does not
+        channel = UdpMulticastBus.DEFAULT_GROUP_IPv6  # python-can's default: its tools' group
     kwargs: dict[str, Any] = {"interface": interface}
     if channel is not None:
         kwargs["channel"] = channel
@@ -435,6 +469,15 @@ def open_external_bus(interface: str, channel: str | None) -> can.BusABC:
         where = f"{interface}:{channel}" if channel else interface
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise BridgeError(f"cannot open bus {where}: {reason}") from None
+
+
+def bridge_target(interface: str, channel: str | None) -> str:
+    """Where a bridge sends, as a python-can tool would name it (`-i ... -c ...`)."""
+    if interface == "udp_multicast" and channel is None:
+        from can.interfaces.udp_multicast import UdpMulticastBus
+
+        channel = UdpMulticastBus.DEFAULT_GROUP_IPv6
+    return f"{interface} channel {channel}" if channel else f"{interface} (its default channel)"
 
 
 def start_bridge(
@@ -451,6 +494,9 @@ def start_bridge(
     except Exception:
         external.shutdown()
         raise
+    sys.stderr.write(
+        f"canbench: bridging wire {wire.name} to {bridge_target(interface, channel)}\n"
+    )
 
     def close() -> None:
         try:
