@@ -39,6 +39,7 @@ import can
 from canbench.plant.kernel import NS_PER_S
 from canbench.plant.realtime import RealtimePacer
 from canbench.plant.world import World
+from canbench.tools.arg_types import bitrate, fraction, positive_float
 from canbench.tools.bitrate import Bitrate, BitrateUnknown, learn_bitrate, read_sidecar
 from canbench.tools.dbc_checks import DEFAULT_TOLERANCE
 from canbench.tools.decode import DbcError, bench_dbc_path, load_dbc, shipped_dbc_path
@@ -111,36 +112,6 @@ class _Parser(argparse.ArgumentParser):
 
 
 # -- option types ------------------------------------------------------------------------------
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (value > 0 and math.isfinite(value)):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return value
-
-
-def _fraction(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not 0 <= value < 1:
-        raise argparse.ArgumentTypeError(f"expected a fraction in [0, 1), got {text!r}")
-    return value
-
-
-def _bitrate(text: str) -> int:
-    try:
-        value = int(float(text))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a bitrate in bit/s, got {text!r}") from None
-    if not 0 < value <= 1_000_000:
-        raise argparse.ArgumentTypeError(f"a CAN bitrate is 1..1000000 bit/s, got {text!r}")
-    return value
-
-
 def key_value(text: str) -> tuple[str, str]:
     """argparse type of a `--set KEY=VALUE` option (scenario parameters)."""
     key, sep, value = text.partition("=")
@@ -178,7 +149,7 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,  # keep the grammar's layout
     )
     run.add_argument("scenario", metavar="SCENARIO", help="one of: " + ", ".join(scenario_names()))
-    run.add_argument("--duration", type=_positive_float, metavar="S", help="virtual seconds")
+    run.add_argument("--duration", type=positive_float, metavar="S", help="virtual seconds")
     run.add_argument("--seed", type=int, help="seed of every random source (0)")
     run.add_argument(
         "--set", dest="params", type=key_value, action="append", default=[],
@@ -234,7 +205,7 @@ def build_parser() -> argparse.ArgumentParser:
     source.add_argument("--dbc", type=Path, metavar="FILE", help="the DBC to check against")
     source.add_argument("--bench", metavar="BENCH", help="a bench's shipped DBC (cycle times)")
     check.add_argument(
-        "--tolerance", type=_fraction, default=DEFAULT_TOLERANCE, metavar="F",
+        "--tolerance", type=fraction, default=DEFAULT_TOLERANCE, metavar="F",
         help=f"relative cycle-time tolerance ({DEFAULT_TOLERANCE})",
     )  # fmt: skip
     check.set_defaults(handler=cmd_check)
@@ -242,11 +213,11 @@ def build_parser() -> argparse.ArgumentParser:
     stats = commands.add_parser("stats", help="bus load, rates and latency of a log")
     stats.add_argument("log", type=Path, metavar="LOG")
     stats.add_argument(
-        "--bitrate", type=_bitrate, metavar="BPS",
+        "--bitrate", type=bitrate, metavar="BPS",
         help="bus bitrate (default: the log's metadata, the DBC's Baudrate, or inferred)",
     )  # fmt: skip
     stats.add_argument(
-        "--window", type=_positive_float, default=DEFAULT_WINDOW_S, metavar="S",
+        "--window", type=positive_float, default=DEFAULT_WINDOW_S, metavar="S",
         help=f"bus-load window ({DEFAULT_WINDOW_S} s)",
     )  # fmt: skip
     stats.add_argument(
@@ -272,7 +243,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="do not acknowledge: frames need another node on the wire (ACK errors otherwise)",
     )
     replay.add_argument(
-        "--bitrate", type=_bitrate, metavar="BPS",
+        "--bitrate", type=bitrate, metavar="BPS",
         help="wire bitrate (default: the log's metadata, the DBC's Baudrate, or inferred)",
     )  # fmt: skip
     replay.add_argument("--dbc", type=Path, metavar="FILE", help="DBC with the bus Baudrate")
@@ -287,7 +258,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _realtime_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--realtime", type=_positive_float, nargs="?", const=1.0, metavar="RATE",
+        "--realtime", type=positive_float, nargs="?", const=1.0, metavar="RATE",
         help="pace virtual time to the wall clock (RATE times real time, default 1)",
     )  # fmt: skip
     parser.add_argument(

@@ -17,7 +17,6 @@ present; over plain TCP anyone on the path can read it (use a Unix socket or an 
 from __future__ import annotations
 
 import argparse
-import math
 import os
 from collections.abc import Callable
 from pathlib import Path
@@ -32,6 +31,7 @@ from canbench.busdrivers.serve_protocol import (
 )
 from canbench.plant.kernel import MAX_TIME_NS, NS_PER_S
 from canbench.plant.world import DEFAULT_BITRATE_BPS, World
+from canbench.tools.arg_types import positive_float, whole_number
 from canbench.tools.serve.server import DEFAULT_STALL_TIMEOUT_S, ServeError, Server
 
 SERVE_ERRORS = (AddressError, ServeError)
@@ -51,22 +51,6 @@ def _wire(text: str) -> tuple[str, int]:
     return name, int(bitrate) if bitrate else DEFAULT_BITRATE_BPS
 
 
-def _count(text: str) -> int:
-    if not (text.isascii() and text.isdigit()):
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}")
-    return int(text)
-
-
-def _seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (value > 0 and math.isfinite(value)):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return value
-
-
 def add_serve_command(commands: Any, key_value: Any, handler: Callable[..., int]) -> None:
     """The `serve` sub-command; `key_value` is the `--set` type, `handler` the CLI's entry."""
     serve = commands.add_parser(
@@ -76,7 +60,7 @@ def add_serve_command(commands: Any, key_value: Any, handler: Callable[..., int]
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     serve.add_argument("scenario", nargs="?", metavar="SCENARIO", help="a bench (none: bare wires)")
-    serve.add_argument("--duration", type=_seconds, metavar="S", help="virtual seconds")
+    serve.add_argument("--duration", type=positive_float, metavar="S", help="virtual seconds")
     serve.add_argument("--seed", type=int, help="seed of every random source (0)")
     serve.add_argument(
         "--set", dest="params", type=key_value, action="append", default=[],
@@ -91,14 +75,14 @@ def add_serve_command(commands: Any, key_value: Any, handler: Callable[..., int]
     )
     serve.add_argument("--token", help=f"every client must present it (or ${TOKEN_ENV})")
     serve.add_argument(
-        "--realtime", type=_seconds, nargs="?", const=1.0, metavar="RATE",
+        "--realtime", type=positive_float, nargs="?", const=1.0, metavar="RATE",
         help="pace virtual time to the wall clock (RATE times real time, default 1): clients "
         "send and receive without granting time",
     )  # fmt: skip
-    serve.add_argument("--wait", type=_count, default=1, metavar="N",
+    serve.add_argument("--wait", type=whole_number(), default=1, metavar="N",
                        help="clients to wait for before time starts (1)")  # fmt: skip
     serve.add_argument(
-        "--stall-timeout", type=_seconds, default=DEFAULT_STALL_TIMEOUT_S, metavar="S",
+        "--stall-timeout", type=positive_float, default=DEFAULT_STALL_TIMEOUT_S, metavar="S",
         help="drop a client that holds time or leaves frames unread this long, wall seconds "
         f"({DEFAULT_STALL_TIMEOUT_S:g})",
     )  # fmt: skip

@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 from typing import Any, TextIO
 
+from canbench.tools.arg_types import positive_float, whole_number
 from canbench.tools.scenarios import load_scenario
 from canbench.tools.sweep.definition import Sweep
 from canbench.tools.sweep.driver import Progress, SweepResult, check_output, run_sweep
@@ -58,26 +59,6 @@ def _spec(parse: Any) -> Any:
     return convert
 
 
-def _budget(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
-    if not (value > 0 and math.isfinite(value)):
-        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}")
-    return value
-
-
-def _count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a number >= 1, got {text!r}")
-    return value
-
-
 def _executor(text: str) -> str:
     if text in EXECUTORS or text.startswith(DASK_PREFIX):
         return text
@@ -108,7 +89,9 @@ def add_sweep_command(commands: Any, key_value: Any) -> None:
         "--sample", dest="samples_axes", type=_spec(parse_sample), action="append", default=[],
         metavar="K=DIST:A:B", help="random values, DIST uniform or loguniform",
     )  # fmt: skip
-    space.add_argument("--samples", type=_count, default=0, metavar="N", help="random points")
+    space.add_argument(
+        "--samples", type=whole_number(1), default=0, metavar="N", help="random points"
+    )
     space.add_argument("--sample-seed", type=int, default=0, metavar="S", help="sampler seed (0)")
     space.add_argument("--zip", action="store_true", help="axes side by side, not a product")
     space.add_argument(
@@ -118,11 +101,15 @@ def add_sweep_command(commands: Any, key_value: Any) -> None:
     space.add_argument("--seeds", type=_spec(_parse_seeds), default=(0,), metavar="0-9",
                        help="seeds, inclusive ranges and lists: 0-9, 3, 0-4,10 (0)")  # fmt: skip
     runs = sweep.add_argument_group("running")
-    runs.add_argument("--duration", type=_budget, metavar="S", help="virtual seconds per trial")
-    runs.add_argument("--timeout", type=_budget, metavar="S", help="wall seconds per trial")
+    runs.add_argument(
+        "--duration", type=positive_float, metavar="S", help="virtual seconds per trial"
+    )
+    runs.add_argument("--timeout", type=positive_float, metavar="S", help="wall seconds per trial")
     runs.add_argument("--executor", type=_executor, default="local",
                       help="local (default), serial, dask, or dask://HOST:PORT")  # fmt: skip
-    runs.add_argument("--workers", type=_count, metavar="N", help="parallel trials (cores)")
+    runs.add_argument(
+        "--workers", type=whole_number(1), metavar="N", help="parallel trials (cores)"
+    )
     runs.add_argument("--out", type=Path, required=True, metavar="FILE",
                       help=".jsonl journal, or .csv / .parquet beside it")  # fmt: skip
     runs.add_argument("--resume", action="store_true", help="run only what the journal lacks")
