@@ -39,7 +39,8 @@ LAYERS = {
     "canbench.tools": "tools",
     "canbench.pytest_plugin": "hil_tests/pytest_plugin",
 }
-DATA_PATTERNS = ["*.toml", "*.dbc", "*.eds", "*.json"]
+# C firmware: the HAL header and the C sources (the glue, the CKBot module) ship as data
+DATA_PATTERNS = ["*.toml", "*.dbc", "*.eds", "*.json", "*.c", "*.h", "include/*.h"]
 STAGE = Path("build/mypyc_src")
 
 

@@ -12,6 +12,7 @@
     canbench stats LOG [--bitrate BPS] [--window S] [--pair REQ:RESP]... [--dbc FILE]
                  [--plot FILE.png]
     canbench convert IN OUT
+    canbench firmware build SRC.c... -o DIR [-I DIR]... [-D NAME=VALUE]... [--asan|--coverage]
     canbench replay LOG [--fast] [--channel NAME] [--bitrate BPS] [--realtime [RATE]]
                  [--bridge INTERFACE[:CHANNEL]] [--log FILE]
     canbench serve [SCENARIO] [--listen ADDRESS] [--token T] [--realtime [RATE]] [--wait N] ...
@@ -36,6 +37,8 @@ from typing import Any, NoReturn, TextIO
 
 import can
 
+from canbench.firmware.c.build import FirmwareBuildError
+from canbench.firmware.c.loader import FirmwareLoadError
 from canbench.plant.kernel import NS_PER_S
 from canbench.plant.realtime import RealtimePacer
 from canbench.plant.world import World
@@ -43,6 +46,7 @@ from canbench.tools.arg_types import bitrate, fraction, positive_float
 from canbench.tools.bitrate import Bitrate, BitrateUnknown, learn_bitrate, read_sidecar
 from canbench.tools.dbc_checks import DEFAULT_TOLERANCE
 from canbench.tools.decode import DbcError, bench_dbc_path, load_dbc, shipped_dbc_path
+from canbench.tools.firmware_cli import add_firmware_command
 from canbench.tools.log_reader import ReadReport
 from canbench.tools.log_stats import (
     DEFAULT_WINDOW_S,
@@ -100,6 +104,8 @@ USER_ERRORS = (
     PlanError,
     OutputPathError,
     BitrateUnknown,
+    FirmwareBuildError,
+    FirmwareLoadError,
 )
 
 
@@ -253,6 +259,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_sweep_command(commands, key_value)
     add_plan_command(commands)
     add_serve_command(commands, key_value, cmd_serve)
+    add_firmware_command(commands)
     return parser
 
 

@@ -112,6 +112,14 @@ class Mcu:
         elapsed_ns = self.kernel.now_ns - self._boot_ns
         return elapsed_ns * (1.0 + self.clock_drift_ppm * 1e-6) / NS_PER_S
 
+    @property
+    def now_ns(self) -> int:
+        """`now_s` in integer nanoseconds (what a C firmware's `cb_now_ns` reads)."""
+        elapsed_ns = self.kernel.now_ns - self._boot_ns
+        if self.clock_drift_ppm == 0.0:
+            return elapsed_ns
+        return int(elapsed_ns * (1.0 + self.clock_drift_ppm * 1e-6))
+
     def every(
         self,
         period_s: float,

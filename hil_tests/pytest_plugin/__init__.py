@@ -2,13 +2,14 @@
 
 Installed through the `pytest11` entry point, so any project with canbench installed gets the
 fixtures (`canbench_world`, `canbench_log`, `canbench_bench`, `canbench_faults`,
-`canbench_checks`), the marker
+`canbench_checks`, and `canbench_c_firmware` for C firmware built once per session), the marker
 `@pytest.mark.canbench_bench(name, **params)` and the leak check. The helpers are imported:
 
     from canbench.pytest_plugin import expect_frame, expect_signal
 """
 
 from canbench.pytest_plugin.bench import Bench, FaultKit
+from canbench.pytest_plugin.c_firmware import CFirmwareBuilds, canbench_c_firmware
 from canbench.pytest_plugin.expect import expect_frame, expect_signal
 from canbench.pytest_plugin.plugin import (
     BenchFactory,
@@ -33,12 +34,14 @@ from canbench.pytest_plugin.plugin import (
 __all__ = [
     "Bench",
     "BenchFactory",
+    "CFirmwareBuilds",
     "CanbenchBusLeakWarning",
     "ChecksFactory",
     "FaultKit",
     "WireLogs",
     "_canbench_bus_leak_check",
     "canbench_bench",
+    "canbench_c_firmware",
     "canbench_checks",
     "canbench_faults",
     "canbench_log",

@@ -19,7 +19,7 @@ which either satisfies.
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Final
 
 import can
@@ -56,6 +56,8 @@ class CanPeripheral:
         self._fifo: deque[Frame] = deque()
         self.tx_dropped = 0
         self.rx_overruns = 0
+        #: the RX interrupt: called after a frame entered the FIFO (C firmware's rx callback)
+        self.rx_interrupt: Callable[[], None] | None = None
         self._filters: can.typechecking.CanFilters | None = None
 
     @property
@@ -83,6 +85,7 @@ class CanPeripheral:
         self.controller = None
         self._fifo.clear()
         self._filters = None
+        self.rx_interrupt = None
 
     def set_filters(self, filters: can.typechecking.CanFilters | None) -> None:
         self._filters = filters
@@ -112,6 +115,8 @@ class CanPeripheral:
             self.rx_overruns += 1  # the message RAM is full: the frame is lost, and counted
             return
         self._fifo.append(frame)
+        if self.rx_interrupt is not None:
+            self.rx_interrupt()
 
     def receive(self) -> Frame | None:
         """The oldest frame in the RX FIFO, None if it is empty."""

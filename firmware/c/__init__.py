@@ -1,0 +1,1 @@
+"""Firmware in C: the HAL header, the cffi build and `CFirmware`, the loader an `Mcu` takes."""
