@@ -116,7 +116,8 @@ def _check_inputs(sources: list[Path], options: BuildOptions) -> None:
 
 
 def _flags(options: BuildOptions) -> list[str]:
-    flags = [C_STANDARD, "-fPIC", *WARNINGS, "-fvisibility=hidden"]
+    # no fused multiply-add: the same arithmetic on every machine (and as Python computes it)
+    flags = [C_STANDARD, "-fPIC", *WARNINGS, "-fvisibility=hidden", "-ffp-contract=off"]
     flags += list(COVERAGE) if options.coverage else [OPTIMISE, "-g"]
     if options.asan:
         flags += list(SANITIZE)

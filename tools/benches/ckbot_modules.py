@@ -3,6 +3,9 @@
 The pins are the only connection: the PWM output and the enable line drive the plant's H-bridge
 (`set_drive(duty, enabled)`), the ADCs read its pot and current-sense voltages, the quadrature
 decoder counts its encoder edges. The firmware never sees the plant object.
+
+`firmware` picks the module firmware: "python" (firmware/ckbot, the reference) or "c" (the same
+module in C, firmware/ckbot_c, built on first use by `canbench firmware build`'s code).
 """
 
 from __future__ import annotations
@@ -15,13 +18,14 @@ from canbench.firmware.runtime.hal.adc import AdcChannel
 from canbench.firmware.runtime.hal.gpio import GpioPin
 from canbench.firmware.runtime.hal.pwm import PwmOutput
 from canbench.firmware.runtime.hal.qdec import QuadratureDecoder
-from canbench.firmware.runtime.mcu import Hal, Mcu
+from canbench.firmware.runtime.mcu import AppFactory, Hal, Mcu
 from canbench.plant.ckbot.servo_module import ServoModule
 from canbench.plant.ckbot.wheel_module import WheelModule
 from canbench.plant.world import World
 
 ADC_VREF_V = 3.3  # assumed: the module MCU's ADC reference
 ADC_BITS = 12  # assumed: 12-bit SAR ADC
+MODULE_FIRMWARES = ("python", "c")
 
 
 class HBridgePins:
@@ -68,6 +72,17 @@ def _bridge_hal(plant: ServoModule | WheelModule) -> tuple[Hal, HBridgePins]:
     return hal, pins
 
 
+def module_firmware(firmware: str, node_id: int, params: CkbotFirmwareParams | None) -> AppFactory:
+    """The app factory of one module: the Python reference or the C module."""
+    if firmware == "python":
+        return ckbot_module(node_id, params)
+    if firmware == "c":
+        from canbench.firmware.ckbot_c import ckbot_c_module
+
+        return ckbot_c_module(node_id, params)
+    raise ValueError(f"module firmware must be one of {', '.join(MODULE_FIRMWARES)}: {firmware!r}")
+
+
 def servo_module_node(
     world: World,
     node_id: int,
@@ -76,13 +91,14 @@ def servo_module_node(
     params: CkbotFirmwareParams | None = None,
     clock_drift_ppm: float = 0.0,
     channel: str = "can0",
+    firmware: str = "python",
 ) -> ModuleNode:
     hal, pins = _bridge_hal(plant)
     hal.adc["pot"] = AdcChannel(plant.pot_voltage_v, vref_v=ADC_VREF_V, bits=ADC_BITS)
     mcu = Mcu(
         world,
         f"module{node_id}",
-        ckbot_module(node_id, params),
+        module_firmware(firmware, node_id, params),
         hal=hal,
         can_channels=(channel,),
         clock_drift_ppm=clock_drift_ppm,
@@ -98,6 +114,7 @@ def wheel_module_node(
     params: CkbotFirmwareParams | None = None,
     clock_drift_ppm: float = 0.0,
     channel: str = "can0",
+    firmware: str = "python",
 ) -> ModuleNode:
     hal, pins = _bridge_hal(plant)
     kernel = world.kernel
@@ -105,7 +122,7 @@ def wheel_module_node(
     mcu = Mcu(
         world,
         f"module{node_id}",
-        ckbot_module(node_id, params),
+        module_firmware(firmware, node_id, params),
         hal=hal,
         can_channels=(channel,),
         clock_drift_ppm=clock_drift_ppm,
