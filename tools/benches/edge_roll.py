@@ -42,7 +42,12 @@ from canbench.plant.ckbot.servo_module import ServoModule, load_servo_params
 from canbench.plant.ckbot.wheel_module import WheelModule, load_wheel_params
 from canbench.plant.kernel import PRIORITY_PLANT
 from canbench.plant.world import World
-from canbench.tools.benches.ckbot_modules import ModuleNode, servo_module_node, wheel_module_node
+from canbench.tools.benches.ckbot_modules import (
+    MODULE_FIRMWARES,
+    ModuleNode,
+    servo_module_node,
+    wheel_module_node,
+)
 from canbench.tools.ckbot_cluster import Cluster
 from canbench.tools.planning.edge_roll_bench_grasp import planned_grasp
 from canbench.tools.scenario import BenchScenario, Parameter
@@ -191,6 +196,7 @@ class EdgeRollBench:
         ki_rad_per_m_s: float | None = None,
         phi_deg: float | None = None,
         reach_forward_m: float | None = None,
+        module_firmware: str = "python",
     ) -> None:
         self.world = world
         kernel = world.kernel
@@ -218,10 +224,15 @@ class EdgeRollBench:
             steering_params = dataclasses.replace(steering_params, ki_rad_per_m_s=ki_rad_per_m_s)
         self.steering_params = steering_params
         self.nodes: dict[str, ModuleNode] = {}
+        nodes_options: dict[str, Any] = {
+            "params": firmware,
+            "channel": CHANNEL,
+            "firmware": module_firmware,
+        }
         for node in (
-            wheel_module_node(world, LEFT_ID, self.left, params=firmware, channel=CHANNEL),
-            wheel_module_node(world, RIGHT_ID, self.right, params=firmware, channel=CHANNEL),
-            servo_module_node(world, ARM_ID, self.arm, params=firmware, channel=CHANNEL),
+            wheel_module_node(world, LEFT_ID, self.left, **nodes_options),
+            wheel_module_node(world, RIGHT_ID, self.right, **nodes_options),
+            servo_module_node(world, ARM_ID, self.arm, **nodes_options),
         ):
             self.nodes[node.name] = node
         self.controller = Mcu(
@@ -435,6 +446,12 @@ class EdgeRollScenario(BenchScenario):
         ),
         Parameter("ki", 5.0, "integral gain Ki [rad/(m s)]", minimum=0.0, maximum=100.0),
         Parameter("reach_forward_m", 0.0, "grasp ahead of M3's axis", minimum=-0.3, maximum=0.3),
+        Parameter(
+            "module_firmware",
+            "python",
+            "CKBot module firmware: the Python reference or C",
+            choices=MODULE_FIRMWARES,
+        ),  # fmt: skip
     )
     default_duration_s = 600.0
 
@@ -451,4 +468,5 @@ class EdgeRollScenario(BenchScenario):
             misalignment_deg=p["misalignment_deg"],
             ki_rad_per_m_s=p["ki"],
             reach_forward_m=p["reach_forward_m"],
+            module_firmware=p["module_firmware"],
         )

@@ -34,7 +34,7 @@ from canbench.plant.can.stats import BusStatistics
 from canbench.plant.ckbot.whole_arm import WholeArmParams, WholeArmPlant, load_whole_arm_params
 from canbench.plant.kernel import PRIORITY_PLANT
 from canbench.plant.world import World
-from canbench.tools.benches.ckbot_modules import ModuleNode, servo_module_node
+from canbench.tools.benches.ckbot_modules import MODULE_FIRMWARES, ModuleNode, servo_module_node
 from canbench.tools.ckbot_cluster import OD_STATUS_PERIOD, Cluster
 from canbench.tools.scenario import BenchScenario, Parameter, ScenarioError
 
@@ -318,7 +318,14 @@ class Planner:
 
 
 class WholeArmBench:
-    def __init__(self, world: World, *, layout: str = "two_arms", command_rate_hz: float = 50.0):
+    def __init__(
+        self,
+        world: World,
+        *,
+        layout: str = "two_arms",
+        command_rate_hz: float = 50.0,
+        module_firmware: str = "python",
+    ):
         if layout not in LAYOUTS:
             raise ScenarioError(f"layout must be one of {', '.join(LAYOUTS)}, not {layout!r}")
         self.world = world
@@ -332,7 +339,9 @@ class WholeArmBench:
         firmware = load_firmware_params()
         self.nodes: dict[str, ModuleNode] = {}
         for node_id, module in enumerate(self.plant.modules, start=1):
-            node = servo_module_node(world, node_id, module, params=firmware, channel=CHANNEL)
+            node = servo_module_node(
+                world, node_id, module, params=firmware, channel=CHANNEL, firmware=module_firmware
+            )
             self.nodes[node.name] = node
         planner_params, waypoints = load_plan(layout)
         self.planner = Planner(world, self.params, planner_params, waypoints, command_rate_hz)
@@ -526,11 +535,20 @@ class WholeArmScenario(BenchScenario):
         Parameter(
             "command_rate_hz", 50.0, "planner command rate per module", minimum=1.0, maximum=2000
         ),
+        Parameter(
+            "module_firmware",
+            "python",
+            "CKBot module firmware: the Python reference or C",
+            choices=MODULE_FIRMWARES,
+        ),  # fmt: skip
     )
     default_duration_s = 10.0
 
     def __init__(self, world: World, params: dict[str, Any]) -> None:
         super().__init__(world, params)
         self.bench = WholeArmBench(
-            world, layout=self.params["layout"], command_rate_hz=self.params["command_rate_hz"]
+            world,
+            layout=self.params["layout"],
+            command_rate_hz=self.params["command_rate_hz"],
+            module_firmware=self.params["module_firmware"],
         )
