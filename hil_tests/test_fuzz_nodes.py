@@ -111,26 +111,44 @@ def _track_apps(mcu: Any) -> list[Any]:
     return apps
 
 
-def ckbot_servo() -> FuzzTarget:
-    from canbench.plant.ckbot.servo_module import ServoModule, load_servo_params
+def _c_compiler_or_skip(firmware: str) -> None:
+    if firmware == "c":
+        from canbench.firmware.c.build import NoCompilerError, find_compiler
 
-    world = World(seed=1)
-    wire = world.wire("can0", 250_000)
-    node = benches.servo_module_node(
-        world, 5, ServoModule(load_servo_params(), world.kernel.rng("m"))
-    )
-    return _ckbot_target(world, wire, node)
+        try:
+            find_compiler()
+        except NoCompilerError as exc:
+            pytest.skip(str(exc))
 
 
-def ckbot_wheel() -> FuzzTarget:
-    from canbench.plant.ckbot.wheel_module import WheelModule, load_wheel_params
+def ckbot_servo(firmware: str = "python") -> Callable[[], FuzzTarget]:
+    def build() -> FuzzTarget:
+        from canbench.plant.ckbot.servo_module import ServoModule, load_servo_params
 
-    world = World(seed=1)
-    wire = world.wire("can0", 250_000)
-    node = benches.wheel_module_node(
-        world, 7, WheelModule(load_wheel_params(), world.kernel.rng("w"))
-    )
-    return _ckbot_target(world, wire, node)
+        _c_compiler_or_skip(firmware)
+        world = World(seed=1)
+        wire = world.wire("can0", 250_000)
+        node = benches.servo_module_node(
+            world, 5, ServoModule(load_servo_params(), world.kernel.rng("m")), firmware=firmware
+        )
+        return _ckbot_target(world, wire, node)
+
+    return build
+
+
+def ckbot_wheel(firmware: str = "python") -> Callable[[], FuzzTarget]:
+    def build() -> FuzzTarget:
+        from canbench.plant.ckbot.wheel_module import WheelModule, load_wheel_params
+
+        _c_compiler_or_skip(firmware)
+        world = World(seed=1)
+        wire = world.wire("can0", 250_000)
+        node = benches.wheel_module_node(
+            world, 7, WheelModule(load_wheel_params(), world.kernel.rng("w")), firmware=firmware
+        )
+        return _ckbot_target(world, wire, node)
+
+    return build
 
 
 def _ckbot_target(world: World, wire: CanWire, node: Any) -> FuzzTarget:
@@ -178,11 +196,22 @@ def supervisor() -> FuzzTarget:
 
 NODE_TYPES: dict[str, Callable[[], FuzzTarget]] = {
     "supervisor": supervisor,
-    "ckbot_servo": ckbot_servo,
-    "ckbot_wheel": ckbot_wheel,
+    "ckbot_servo": ckbot_servo(),
+    "ckbot_wheel": ckbot_wheel(),
+    "ckbot_servo_c": ckbot_servo("c"),  # the C module (firmware/ckbot_c), same frames
+    "ckbot_wheel_c": ckbot_wheel("c"),
     "drive_squeeze": gripper_drive("squeeze"),
     "drive_left": gripper_drive("left"),
 }
+
+
+@pytest.fixture(scope="module", autouse=True)
+def c_module_cache(tmp_path_factory: pytest.TempPathFactory) -> Any:
+    """The C CKBot module builds into this session's folder, not the user's cache."""
+    patch = pytest.MonkeyPatch()
+    patch.setenv("CANBENCH_FIRMWARE_CACHE", str(tmp_path_factory.mktemp("ckbot_c_cache")))
+    yield
+    patch.undo()
 
 
 # -- frame strategies -------------------------------------------------------------------------

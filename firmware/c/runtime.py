@@ -77,10 +77,11 @@ SERVICES: Final = (
     "cb_config_string",
     "cb_random_u32",
     "cb_log_write",
+    "cb_stat",
 )
 #: what a service returns when the simulator failed inside it (the error is raised afterwards)
 _FLOAT_SERVICES: Final = ("cb_adc_read_volts",)
-_VOID_SERVICES: Final = ("cb_log_write",)
+_VOID_SERVICES: Final = ("cb_log_write", "cb_stat")
 
 
 class CRuntime:
@@ -98,6 +99,8 @@ class CRuntime:
         self._gpio: list[Any] = []
         self._can: list[CanPeripheral] = []
         self._rx_frame = self.ffi.new("cb_frame *")
+        #: what the firmware reported with cb_stat, by name
+        self.stats: dict[str, int] = {}
         self._bind()
         self.enter(self.lib.cb_main)
 
@@ -423,6 +426,14 @@ class CRuntime:
 
     def cb_log_write(self, line: Any) -> None:
         self.firmware.log(self.mcu.kernel.now_s, self._text(line))
+
+    def cb_stat(self, name: Any, value: int) -> None:
+        self.stats[self._text(name)] = value
+
+    @property
+    def rejected_frames(self) -> int:
+        """The firmware's "rejected_frames" statistic (0 until it reports one)."""
+        return self.stats.get("rejected_frames", 0)
 
 
 def part_accepts(action: Callable[[Any], None], part: Any) -> bool:

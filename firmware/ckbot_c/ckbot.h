@@ -182,6 +182,8 @@ double ck_rad_s_per_speed_unit(void);
 
 /* ckbot_services.c */
 double ck_now_s(void);
+void ck_reject(void); /* a frame refused by rule */
+void ck_refuse(void); /* a command the application refused */
 void ck_comm_init(void);
 void ck_comm_poll(void);
 void ck_send(uint32_t id, const uint8_t *data, uint8_t dlc);

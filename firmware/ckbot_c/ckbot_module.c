@@ -99,7 +99,7 @@ void ck_on_command(int16_t value, bool *refused) {
         if (value < -CK_SPEED_LIMIT || value > CK_SPEED_LIMIT) {
             ck.errors |= CK_COMMAND_REFUSED;
             ck_emcy_signal(CK_EMCY_PARAMETER, CK_REGISTER_GENERIC, 0, value);
-            ck.refused_commands++;
+            ck_refuse();
             *refused = true;
             return;
         }
@@ -107,7 +107,7 @@ void ck_on_command(int16_t value, bool *refused) {
         ck.speed_units = value;
         ck.mode = CK_MODE_MOTOR;
     } else if (ck.monitor.faults) {
-        ck.refused_commands++; /* no position loop without a pot; the EMCY already said so */
+        ck_refuse(); /* no position loop without a pot; the EMCY already said so */
         *refused = true;
     } else {
         accepted();

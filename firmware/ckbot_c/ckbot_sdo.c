@@ -83,7 +83,7 @@ static void respond(const uint8_t payload[8]) { ck_send(CK_SDO_TX_BASE + ck.node
 static void abort_transfer(const uint8_t *request, uint32_t code) {
     uint8_t payload[8] = {SCS_ABORT, request[1], request[2], request[3], (uint8_t)code,
                           (uint8_t)(code >> 8), (uint8_t)(code >> 16), (uint8_t)(code >> 24)};
-    ck.comm.rejected_frames++; /* a request answered with an abort was refused */
+    ck_reject(); /* a request answered with an abort was refused */
     respond(payload);
 }
 

@@ -11,6 +11,21 @@
 
 double ck_now_s(void) { return (double)cb_now_ns() / 1e9; }
 
+/* The rejected-frames count (0x1071): frames refused by rule, and refused commands. */
+static void report_rejected(void) {
+    cb_stat("rejected_frames", (int64_t)ck.comm.rejected_frames + ck.refused_commands);
+}
+
+void ck_reject(void) {
+    ck.comm.rejected_frames++;
+    report_rejected();
+}
+
+void ck_refuse(void) {
+    ck.refused_commands++;
+    report_rejected();
+}
+
 void ck_send(uint32_t id, const uint8_t *data, uint8_t dlc) {
     cb_frame frame = {.id = id, .dlc = dlc, .flags = 0};
     memcpy(frame.data, data, dlc);
@@ -108,7 +123,7 @@ void ck_comm_init(void) {
 
 static void on_nmt(const cb_frame *frame) {
     if (frame->dlc != 2) {
-        ck.comm.rejected_frames++;
+        ck_reject();
         return;
     }
     uint8_t command = frame->data[0], target = frame->data[1];
@@ -127,7 +142,7 @@ static void on_nmt(const cb_frame *frame) {
         ck_comm_init();
         ck_on_reset_communication();
         break;
-    default: ck.comm.rejected_frames++;
+    default: ck_reject();
     }
 }
 
@@ -150,7 +165,7 @@ static bool status_due(double now_s) {
 
 static void on_remote(const cb_frame *frame) {
     if (frame->id != CK_STATUS_BASE + ck.node_id || ck.comm.nmt_state != CK_OPERATIONAL) {
-        ck.comm.rejected_frames++;
+        ck_reject();
         return;
     }
     send_status();
@@ -159,12 +174,12 @@ static void on_remote(const cb_frame *frame) {
 /* -- SYNC: no data expected (no 0x1019); another length is EMCY 0x8240 ------------------------ */
 static void on_sync(const cb_frame *frame) {
     if (ck.comm.nmt_state == CK_STOPPED) {
-        ck.comm.rejected_frames++;
+        ck_reject();
         return;
     }
     if (frame->dlc != 0) {
         ck_emcy_signal(CK_EMCY_SYNC_LENGTH, CK_REGISTER_COMMUNICATION, 0, frame->dlc);
-        ck.comm.rejected_frames++;
+        ck_reject();
         return;
     }
     ck_emcy_clear(CK_EMCY_SYNC_LENGTH);
@@ -174,7 +189,7 @@ static void on_sync(const cb_frame *frame) {
 static void on_command(const cb_frame *frame) {
     ck_comm *c = &ck.comm;
     if (c->nmt_state != CK_OPERATIONAL) {
-        c->rejected_frames++;
+        ck_reject();
         return;
     }
     uint16_t error = 0;
@@ -187,7 +202,7 @@ static void on_command(const cb_frame *frame) {
         if (!refused) c->process_command = value;
         if (frame->dlc > CK_COMMAND_DLC) error = CK_EMCY_PDO_TOO_LONG;
     }
-    if (error) c->rejected_frames++; /* a long one is still used from its first bytes */
+    if (error) ck_reject(); /* a long one is still used from its first bytes */
     if (error != c->rpdo_length_error) {
         uint16_t previous = c->rpdo_length_error;
         c->rpdo_length_error = error;
@@ -198,7 +213,7 @@ static void on_command(const cb_frame *frame) {
 
 static void dispatch(const cb_frame *frame) {
     if (frame->flags & CB_FRAME_EXTENDED) {
-        ck.comm.rejected_frames++;
+        ck_reject();
     } else if (frame->flags & CB_FRAME_REMOTE) {
         on_remote(frame);
     } else if (frame->id == CK_NMT_ID) {
@@ -206,12 +221,12 @@ static void dispatch(const cb_frame *frame) {
     } else if (frame->id == CK_SYNC_ID) {
         on_sync(frame);
     } else if (frame->id == CK_SDO_RX_BASE + ck.node_id) {
-        if (ck.comm.nmt_state == CK_STOPPED) ck.comm.rejected_frames++;
+        if (ck.comm.nmt_state == CK_STOPPED) ck_reject();
         else ck_sdo_request(frame);
     } else if (frame->id == CK_COMMAND_BASE + ck.node_id) {
         on_command(frame);
     } else {
-        ck.comm.rejected_frames++; /* passed a stale filter */
+        ck_reject(); /* passed a stale filter */
     }
 }
 

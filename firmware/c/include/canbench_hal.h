@@ -140,6 +140,9 @@ int cb_config_string(const char *key, char *buffer, size_t size);
 uint32_t cb_random_u32(void);
 /* One line of the node's log (no newline needed). cb_log formats with printf's rules. */
 void cb_log_write(const char *line);
+/* A statistic the bench may read (as a debugger reads a counter in RAM): the latest value of
+ * `name`. "rejected_frames" is the frames the firmware refused, as canbench's nodes count it. */
+void cb_stat(const char *name, int64_t value);
 
 /* cffi:services-end */
 
