@@ -34,13 +34,23 @@ BITRATE_BPS = 250_000
 WARMUP_S = 1.0  # boot-up, discovery and the status configuration
 
 
-def run(modules: int, rate_hz: float, seconds: float, plant_hz: float, status_ms: int):
+def run(
+    modules: int,
+    rate_hz: float,
+    seconds: float,
+    plant_hz: float,
+    status_ms: int,
+    firmware: str = "python",
+):
     world = World(0)
     kernel = world.kernel
     wire = world.wire(CHANNEL, BITRATE_BPS)
     servo_params = load_servo_params()
     plants = [ServoModule(servo_params, kernel.rng(f"module{n}")) for n in range(1, modules + 1)]
-    nodes = [servo_module_node(world, n, p, channel=CHANNEL) for n, p in enumerate(plants, 1)]
+    nodes = [
+        servo_module_node(world, n, p, channel=CHANNEL, firmware=firmware)
+        for n, p in enumerate(plants, 1)
+    ]
     dt_s = 1.0 / plant_hz
 
     def step_plants() -> None:
