@@ -6,6 +6,7 @@ The node under test is hil_tests/c_src/echo_node.c, built once per session by th
 
 from __future__ import annotations
 
+import io
 import struct
 import subprocess
 import sys
@@ -179,3 +180,66 @@ def test_bad_inputs_are_one_line_errors(tmp_path):
         build_firmware([tmp_path / "a.c"], tmp_path, BuildOptions(defines=("1x",)))
     with pytest.raises(FirmwareLoadError, match="not a C firmware build"):
         CFirmware(tmp_path / "nothing")
+
+
+# -- child-process runs: sanitizer, hang guard, coverage ---------------------------------------
+OOB = SOURCES / "oob_node.c"
+
+
+def bug_line() -> int:
+    lines = OOB.read_text().splitlines()
+    return next(n for n, line in enumerate(lines, 1) if "the bug" in line)
+
+
+def cli(argv: list[str], capsys) -> tuple[int, str, str]:
+    from canbench.tools.cli import main
+
+    out = io.StringIO()
+    code = main(argv, out=out)
+    return code, out.getvalue(), capsys.readouterr().err
+
+
+def test_out_of_bounds_write_fails_the_run_with_the_sanitizers_report(canbench_c_firmware, capsys):
+    build = canbench_c_firmware([OOB], asan=True)
+    code, out, err = cli(["firmware", "run", str(build), "--duration", "0.01"], capsys)
+    assert code == 2
+    where = f"oob_node.c:{bug_line()} in tick"
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("canbench: error: AddressSanitizer: heap-buffer-overflow at ")
+    assert last.endswith(where)
+    assert "WRITE of size 4" in err and "SUMMARY: AddressSanitizer: heap-buffer-overflow" in err
+    assert out.splitlines()[-1].endswith("node: tick 4")  # the log up to the fault
+
+
+def test_a_sanitizer_build_is_not_loaded_into_this_interpreter(canbench_c_firmware):
+    build = canbench_c_firmware([OOB], asan=True)
+    with pytest.raises(FirmwareLoadError, match="runs in a child process"):
+        CFirmware(build)
+
+
+def test_a_hanging_task_stops_the_run_with_its_name(canbench_c_firmware, capsys):
+    build = canbench_c_firmware([OOB], defines=["CB_TEST_HANG"])
+    argv = ["firmware", "run", str(build), "--child", "--hang-after", "0.3", "--duration", "0.01"]
+    code, out, err = cli(argv, capsys)
+    assert code == 2
+    assert (
+        err
+        == "canbench: error: firmware task node:tick hung: still running 0.3 s past its budget\n"
+    )
+    assert out.splitlines()[-1].endswith("node: tick 4")
+
+
+def test_coverage_counts_the_firmwares_lines(canbench_c_firmware, capsys):
+    build = canbench_c_firmware([ECHO], coverage=True)
+    code, _out, _err = cli(["firmware", "run", str(build), "--duration", "0.5"], capsys)
+    assert code == 0
+    code, report, _err = cli(["firmware", "coverage", str(build)], capsys)
+    assert code == 0
+    lines = report.splitlines()
+    assert lines[0].startswith(f"{ECHO}: ") and "lines executed" in lines[0]
+    never = {int(line.split()[0]) for line in lines[1:]}
+    source = ECHO.read_text().splitlines()
+    echo_line = next(n for n, text in enumerate(source, 1) if "echo.id = frame->id" in text)
+    tick_line = next(n for n, text in enumerate(source, 1) if "counter++;" in text)
+    assert echo_line in never  # nothing was sent to it
+    assert tick_line not in never

@@ -13,6 +13,8 @@
                  [--plot FILE.png]
     canbench convert IN OUT
     canbench firmware build SRC.c... -o DIR [-I DIR]... [-D NAME=VALUE]... [--asan|--coverage]
+    canbench firmware run DIR [--config KEY=VALUE]... [--duration S] [--child]
+    canbench firmware coverage DIR
     canbench replay LOG [--fast] [--channel NAME] [--bitrate BPS] [--realtime [RATE]]
                  [--bridge INTERFACE[:CHANNEL]] [--log FILE]
     canbench serve [SCENARIO] [--listen ADDRESS] [--token T] [--realtime [RATE]] [--wait N] ...
@@ -38,6 +40,7 @@ from typing import Any, NoReturn, TextIO
 import can
 
 from canbench.firmware.c.build import FirmwareBuildError
+from canbench.firmware.c.child import FirmwareRunError
 from canbench.firmware.c.loader import FirmwareLoadError
 from canbench.plant.kernel import NS_PER_S
 from canbench.plant.realtime import RealtimePacer
@@ -106,6 +109,7 @@ USER_ERRORS = (
     BitrateUnknown,
     FirmwareBuildError,
     FirmwareLoadError,
+    FirmwareRunError,
 )
 
 

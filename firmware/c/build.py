@@ -88,6 +88,7 @@ def hal_cdef() -> str:
         + '\nextern "Python+C" {\n'
         + blocks["services"]
         + "\n}\nvoid cb_main(void);\n"
+        + "void cb__guard_arm(const char *name, double seconds);\nvoid cb__guard_disarm(void);\n"
     )
 
 

@@ -29,7 +29,13 @@ from canbench.firmware.c.runtime import CRuntime
 from canbench.firmware.runtime.mcu import Mcu
 
 MAX_LOG_LINES: Final = 10_000
-ASAN_ENV: Final = "CANBENCH_ASAN_CHILD"
+#: set in the child process of a sanitizer, coverage or guarded run (canbench.firmware.c.child)
+CHILD_ENV: Final = "CANBENCH_FIRMWARE_CHILD"
+#: the wall seconds a call into the firmware may run beyond its task's budget (child mode)
+HANG_ENV: Final = "CANBENCH_HANG_AFTER_S"
+#: where a child keeps its loaded copies until it ends (the sanitizer's symbolizer reads them;
+#: the parent removes the folder)
+COPIES_ENV: Final = "CANBENCH_FIRMWARE_COPIES"
 ConfigValue = int | float | str | bool
 
 
@@ -54,7 +60,10 @@ def _load_copy(library: Path, module_name: str) -> ModuleType:
     """A fresh copy of the extension module: its own static RAM."""
     if not library.is_file():
         raise FirmwareLoadError(f"{library}: the built firmware is missing (build it again)")
-    handle, copy = tempfile.mkstemp(prefix=module_name, suffix=library.name[len(module_name) :])
+    keep_in = os.environ.get(COPIES_ENV) if os.environ.get(CHILD_ENV) == "1" else None
+    handle, copy = tempfile.mkstemp(
+        prefix=module_name, suffix=library.name[len(module_name) :], dir=keep_in
+    )
     os.close(handle)
     try:
         shutil.copyfile(library, copy)
@@ -64,7 +73,8 @@ def _load_copy(library: Path, module_name: str) -> ModuleType:
         module = importlib.util.module_from_spec(spec)
         loader.exec_module(module)
     finally:
-        os.unlink(copy)
+        if keep_in is None:
+            os.unlink(copy)
     return module
 
 
@@ -74,10 +84,9 @@ class CFirmware:
     def __init__(self, build_dir: Path | str, config: Mapping[str, ConfigValue] | None = None):
         self.build_dir = Path(build_dir)
         self.manifest = read_manifest(self.build_dir)
-        if self.manifest.get("asan") and os.environ.get(ASAN_ENV) != "1":
+        if self.manifest.get("asan") and os.environ.get(CHILD_ENV) != "1":
             raise FirmwareLoadError(
-                f"{build_dir}: a sanitizer build runs in a child process"
-                " (canbench firmware run, or the c_firmware fixture's run_child)"
+                f"{build_dir}: a sanitizer build runs in a child process (canbench firmware run)"
             )
         self.config: dict[str, ConfigValue] = dict(config or {})
         for key, value in self.config.items():
@@ -92,8 +101,8 @@ class CFirmware:
         self.on_log: Callable[[float, str], None] | None = None
         self._random: Any = None
         self._mcu: Mcu | None = None
-        #: wraps each call into C (the child process's hang guard); plain call by default
-        self.guard: Callable[[str, Callable[[], None]], None] = lambda _name, call: call()
+        hang = os.environ.get(HANG_ENV) if os.environ.get(CHILD_ENV) == "1" else None
+        self.hang_after_s: float | None = float(hang) if hang else None
 
     def __call__(self, mcu: Mcu) -> CRuntime:
         if self._mcu is None:
@@ -105,17 +114,31 @@ class CFirmware:
         return CRuntime(mcu, _load_copy(self.library, self.module_name), self)
 
     # -- what the runtime asks of it ------------------------------------------------------------
-    def enter_c(self, function: Callable[..., None], *args: Any) -> None:
-        self.guard("cb_main", lambda: function(*args))
+    def guarded(
+        self, runtime: CRuntime, name: str, budget_s: float, call: Callable[[], Any]
+    ) -> None:
+        """Call into C; in child mode a call past budget + `hang_after_s` ends the process."""
+        if self.hang_after_s is None:
+            call()
+            return
+        runtime.lib.cb__guard_arm(name.encode(), budget_s + self.hang_after_s)
+        try:
+            call()
+        finally:
+            runtime.lib.cb__guard_disarm()
 
-    def run_task(self, runtime: CRuntime, name: str, step: Any) -> None:
+    def enter_c(self, runtime: CRuntime, function: Callable[[], None]) -> None:
+        self.guarded(runtime, f"{runtime.mcu.name}:cb_main", 0.0, function)
+
+    def run_task(self, runtime: CRuntime, name: str, budget_s: float, step: Any) -> None:
         if runtime.alive:
-            self.guard(name, step)
+            self.guarded(runtime, name, budget_s, step)
             runtime.raise_failure()
 
     def run_handler(self, runtime: CRuntime, handler: Any, frame: Any) -> None:
         if runtime.alive:
-            self.guard("can rx interrupt", lambda: handler(frame))
+            name = f"{runtime.mcu.name}:can rx interrupt"
+            self.guarded(runtime, name, 0.0, lambda: handler(frame))
             runtime.raise_failure()
 
     def random_u32(self) -> int:

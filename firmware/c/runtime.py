@@ -116,11 +116,11 @@ class CRuntime:
         if self.failure is None:
             self.failure = exc.with_traceback(traceback)
 
-    def enter(self, function: Callable[..., None], *args: Any) -> None:
+    def enter(self, function: Callable[[], None]) -> None:
         """Call into the firmware; a simulator error inside a HAL call is raised here."""
         if not self.alive:
             return
-        self.firmware.enter_c(function, *args)
+        self.firmware.enter_c(self, function)
         self.raise_failure()
 
     def raise_failure(self) -> None:
@@ -162,11 +162,13 @@ class CRuntime:
         if step == self.ffi.NULL or period_ns <= 0 or budget_ns > period_ns:
             return CB_ERR_INVALID
         task_name = self._text(name) or "task"
+        budget_s = (budget_ns if budget_ns > 0 else period_ns) / NS_PER_S
+        full_name = f"{self.mcu.name}:{task_name}"
         self.mcu.every(
             period_ns / NS_PER_S,
-            lambda: self.firmware.run_task(self, task_name, step),
+            lambda: self.firmware.run_task(self, full_name, budget_s, step),
             name=task_name,
-            budget_s=budget_ns / NS_PER_S if budget_ns > 0 else None,
+            budget_s=budget_s,
             cost_s=cost_ns / NS_PER_S,
             offset_s=offset_ns / NS_PER_S,
         )
