@@ -17,7 +17,8 @@ BLOCKS = re.findall(r"```python\n(.*?)```", PAGE.read_text(), flags=re.DOTALL)
 def test_the_page_has_an_example_for_every_fixture():
     text = "\n".join(BLOCKS)
     for fixture in ("canbench_world", "canbench_bench", "canbench_faults", "canbench_checks",
-                    "canbench_log", "expect_frame", "expect_signal"):  # fmt: skip
+                    "canbench_log", "canbench_c_firmware", "expect_frame",
+                    "expect_signal"):  # fmt: skip
         assert fixture in text, fixture
 
 

@@ -58,4 +58,6 @@ class CFirmwareBuilds:
 
 @pytest.fixture(scope="session")
 def canbench_c_firmware(tmp_path_factory: pytest.TempPathFactory) -> CFirmwareBuilds:
+    """`canbench_c_firmware(sources, *, include_dirs=(), defines=(), asan=False,
+    coverage=False) -> Path`: C firmware built once per session (skipped without a compiler)."""
     return CFirmwareBuilds(tmp_path_factory.mktemp("c_firmware"))
