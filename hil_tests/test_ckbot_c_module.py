@@ -10,6 +10,9 @@ only). The C module is built once per session into the session's build folder.
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import can
 import pytest
@@ -184,3 +187,36 @@ def test_servo_follows_a_c_command(played):
     angles = [int.from_bytes(m.data[:2], "little", signed=True) for m in status]
     at_1_7_s = [a for m, a in zip(status, angles, strict=True) if 1.65 < m.timestamp < 1.75]
     assert at_1_7_s and all(math.isclose(a, 3000, abs_tol=100) for a in at_1_7_s)
+
+
+CHILD_PLAY = """
+import importlib.util, sys
+spec = importlib.util.spec_from_file_location("script", sys.argv[1])
+script = importlib.util.module_from_spec(spec)
+sys.modules["script"] = script
+spec.loader.exec_module(script)
+c, python = script.play("c"), script.play("python")
+same = [(m.arbitration_id, bytes(m.data)) for m in c] == [
+    (m.arbitration_id, bytes(m.data)) for m in python
+]
+print("frames", len(c), "same" if same else "different")
+"""
+
+
+def test_c_module_under_the_sanitizers_sends_the_same_frames(canbench_c_firmware):
+    """The script again, the C module built with --asan (ASan and UBSan) in a child process."""
+    from canbench.firmware import ckbot_c
+    from canbench.firmware.c.child import child_environment, sanitizer_report
+    from canbench.firmware.c.loader import read_manifest
+
+    build = canbench_c_firmware(ckbot_c.sources(), asan=True)
+    env = child_environment(read_manifest(build), hang_after_s=5.0)
+    env[ckbot_c.BUILD_ENV] = str(build)
+    result = subprocess.run(
+        [sys.executable, "-c", CHILD_PLAY, str(Path(__file__))],
+        capture_output=True, text=True, check=False, env=env,
+    )  # fmt: skip
+    assert sanitizer_report(result.stderr) == []
+    assert result.returncode == 0, result.stderr[-2000:]
+    words = result.stdout.split()
+    assert words[0] == "frames" and int(words[1]) > 300 and words[2] == "same"

@@ -3,8 +3,9 @@
 The same module as `firmware/ckbot` (the Python reference), written against canbench_hal.h with
 its own small services. `ckbot_c_module(node_id)` is the app factory an `Mcu` takes, built once
 into the firmware cache (`CANBENCH_FIRMWARE_CACHE`, else ~/.cache/canbench/firmware) and loaded
-from there; its configuration is the reference's config.toml and EDS defaults, as
-"section.key" values.
+from there, or from the build `CANBENCH_CKBOT_C_BUILD` names (an `--asan` or `--coverage` build
+of these sources, in a child process); its configuration is the reference's config.toml and
+EDS defaults, as "section.key" values.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from canbench.firmware.ckbot.module_app import PRODUCER_HEARTBEAT_TIME, eds_path
 from canbench.firmware.ckbot.protocol import check_node_id
 
 CACHE_ENV = "CANBENCH_FIRMWARE_CACHE"
+BUILD_ENV = "CANBENCH_CKBOT_C_BUILD"
 SOURCE_NAMES = ("ckbot_module.c", "ckbot_control.c", "ckbot_services.c", "ckbot_sdo.c")
 
 
@@ -38,6 +40,8 @@ def cache_root() -> Path:
 
 def build_dir() -> Path:
     """The module's build in the cache, built on first use (a digest of the sources names it)."""
+    if os.environ.get(BUILD_ENV):
+        return Path(os.environ[BUILD_ENV])
     digest = hashlib.sha256()
     for path in sources():
         digest.update(path.read_bytes())
