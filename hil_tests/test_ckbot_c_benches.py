@@ -67,3 +67,52 @@ def test_two_runs_with_c_firmware_write_the_same_bytes(tmp_path):
     first = run("whole-arm", "c", tmp_path, 3)
     second = run("whole-arm", "c", tmp_path, 3)
     assert first["log_bytes"] == second["log_bytes"] and len(first["log_bytes"]) > 10_000
+
+
+#: the fault matrix's rows a CKBot module is a target of (docs/FAULTS.md), on the edge-roll bench
+CKBOT_FAULTS = [
+    "sensor:pot3:open@1.5",
+    "sensor:pot3:noisy@1.5",
+    "reset:module3@1.5",
+    "brown-out:module1@1.2:for=0.3",
+    "hold-reset:module2@1.0:for=0.5",
+    "overrun:module3:by=0.012@1.0:for=0.5",
+    "drift:module1:ppm=200",
+]
+
+
+@pytest.mark.parametrize("fault", CKBOT_FAULTS)
+def test_a_fault_matrix_row_gives_the_c_module_the_reference_frames(tmp_path, fault):
+    logs = []
+    for firmware in ("python", "c"):
+        options = RunOptions(
+            "edge-roll",
+            duration_s=3.0,
+            params={"module_firmware": firmware},
+            faults=(fault,),
+            log_path=tmp_path / f"{firmware}.log",
+        )
+        run_scenario(options)
+        logs.append((tmp_path / f"{firmware}.log").read_bytes())
+    assert logs[0] == logs[1]
+
+
+def test_a_pot_fault_on_the_c_module_is_reported_as_the_matrix_says(tmp_path):
+    import can
+
+    log = tmp_path / "pot.log"
+    run_scenario(
+        RunOptions(
+            "edge-roll",
+            duration_s=3.0,
+            params={"module_firmware": "c"},
+            faults=("sensor:pot3:open@1.5",),
+            log_path=log,
+        )
+    )
+    frames = list(can.LogReader(str(log)))
+    emcy = [m for m in frames if m.arbitration_id == 0x083 and m.data[:2] == b"\x00\x73"]
+    assert emcy and emcy[0].timestamp - frames[0].timestamp < 1.5 + 0.5
+    assert emcy[0].data[3] == 0x01  # source: the pot-open flag
+    beats = [m for m in frames if m.arbitration_id == 0x703 and m.timestamp > emcy[0].timestamp]
+    assert beats and all(m.data[2] & 0x01 for m in beats)  # the error flag in the heartbeat
