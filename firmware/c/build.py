@@ -191,7 +191,7 @@ def build_firmware(sources: list[Path], out_dir: Path, options: BuildOptions | N
                 "module": module,
                 "library": library.name,
                 "sources": [str(source) for source in sources],
-                "objects": objects,
+                "objects": [str(Path(o).relative_to(out_dir)) for o in objects],
                 "asan": options.asan,
                 "coverage": options.coverage,
                 "compiler": compiler,

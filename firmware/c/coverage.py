@@ -49,7 +49,7 @@ def coverage_report(build_dir: Path) -> str:
     if not manifest.get("coverage"):
         raise FirmwareRunError(f"{build_dir}: not a --coverage build")
     sources = [str(s) for s in manifest.get("sources", [])]
-    objects = [Path(o) for o in manifest.get("objects", [])][: len(sources)]
+    objects = [Path(build_dir) / o for o in manifest.get("objects", [])][: len(sources)]
     if not any(obj.with_suffix(".gcda").is_file() for obj in objects):
         raise FirmwareRunError(f"{build_dir}: no counts yet (run it: canbench firmware run DIR)")
     gcov = _gcov(list(manifest.get("compiler") or []))

@@ -13,6 +13,8 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import os
+import shutil
+import tempfile
 from importlib import resources
 from pathlib import Path
 
@@ -48,8 +50,23 @@ def build_dir() -> Path:
     digest.update(sources()[0].with_name("ckbot.h").read_bytes())
     folder = cache_root() / f"ckbot_c-{digest.hexdigest()[:12]}"
     if not (folder / MANIFEST).is_file():
-        build_firmware(sources(), folder)
+        _build_atomically(folder)
     return folder
+
+
+def _build_atomically(folder: Path) -> None:
+    """Build beside the cache entry, then rename: a sweep's workers may build it at once."""
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=folder.name + ".", dir=folder.parent))
+    try:
+        build_firmware(sources(), staging)
+        try:
+            staging.rename(folder)
+        except OSError:  # another process finished first: its build is the same
+            if not (folder / MANIFEST).is_file():
+                raise
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
 
 
 def firmware_config(node_id: int, params: CkbotFirmwareParams) -> dict[str, ConfigValue]:
