@@ -136,7 +136,6 @@ def test_log_config_and_random_are_seeded(echo_build):
 def test_watchdog_reset_is_the_reset_cause(echo_build):
     node = Node(echo_build)
     node.collect(0.02)
-    node.mcu.tasks[0].inject_overrun(0.0)
     node.mcu.tasks[0].stop()  # the tick task (which kicks) stops: the watchdog bites
     node.collect(0.1)
     assert node.mcu.resets[0].reason == "watchdog"

@@ -108,7 +108,7 @@ def _config(pairs: list[str]) -> dict[str, ConfigValue]:
 
 def cmd_firmware_run(args: argparse.Namespace, out: TextIO) -> int:
     from canbench.firmware.c.child import FirmwareRunError, failure, run_child
-    from canbench.firmware.c.standalone import run_alone
+    from canbench.tools.firmware_run import run_alone
 
     manifest = read_manifest(args.build)
     config = _config(args.config)

@@ -19,8 +19,7 @@ from types import ModuleType
 from typing import TYPE_CHECKING, Any, Final
 
 from canbench.firmware.runtime.hal.can import CanPeripheral, Frame, data_frame
-from canbench.firmware.runtime.mcu import Mcu
-from canbench.plant.kernel import NS_PER_S
+from canbench.firmware.runtime.mcu import NS_PER_S, Mcu
 
 if TYPE_CHECKING:
     from canbench.firmware.c.loader import CFirmware
