@@ -22,6 +22,8 @@ from typing import Any, TextIO
 
 from canbench.firmware.c.build import BuildOptions, build_firmware, hal_include_dir
 from canbench.firmware.c.loader import CHILD_ENV, ConfigValue, read_manifest
+from canbench.tools.arg_types import bitrate, positive_float, whole_number
+from canbench.tools.scenario import check_duration
 
 DEFAULT_HANG_AFTER_S = 2.0
 
@@ -63,26 +65,18 @@ def _add_run(actions: Any) -> None:
         "--config", dest="config", action="append", default=[], metavar="KEY=VALUE",
         help="a cb_config value (repeatable; numbers are read as numbers)",
     )  # fmt: skip
-    run.add_argument("--duration", type=_seconds, default=1.0, metavar="S", help="virtual s (1)")
-    run.add_argument("--seed", type=int, default=0)
-    run.add_argument("--bitrate", type=int, default=500_000, metavar="BPS")
+    run.add_argument(
+        "--duration", type=positive_float, default=1.0, metavar="S", help="virtual s (1)"
+    )
+    run.add_argument("--seed", type=whole_number(), default=0)
+    run.add_argument("--bitrate", type=bitrate, default=500_000, metavar="BPS")
     run.add_argument("--name", default="node", help="the MCU's name (node)")
     run.add_argument("--child", action="store_true", help="run in a child process (hang guard)")
     run.add_argument(
-        "--hang-after", type=_seconds, default=DEFAULT_HANG_AFTER_S, metavar="S",
+        "--hang-after", type=positive_float, default=DEFAULT_HANG_AFTER_S, metavar="S",
         help=f"wall s past a task's budget that count as a hang ({DEFAULT_HANG_AFTER_S})",
     )  # fmt: skip
     run.set_defaults(handler=cmd_firmware_run)
-
-
-def _seconds(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
-    if not 0 < value < 1e6:
-        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}")
-    return value
 
 
 def _config_value(text: str) -> ConfigValue:
@@ -112,6 +106,7 @@ def cmd_firmware_run(args: argparse.Namespace, out: TextIO) -> int:
 
     manifest = read_manifest(args.build)
     config = _config(args.config)
+    check_duration(args.duration)  # the kernel's clock has an end
     needs_child = args.child or manifest.get("asan") or manifest.get("coverage")
     if needs_child and os.environ.get(CHILD_ENV) != "1":
         argv = ["firmware", "run", str(args.build), "--duration", repr(args.duration)]
