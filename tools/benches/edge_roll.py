@@ -24,18 +24,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import can
-
-from canbench.busdrivers.interface import CanbenchBus
 from canbench.firmware.ckbot.config import load_firmware_params
-from canbench.firmware.ckbot.edge_steering import MOCAP_ID, edge_steering, mocap_payload
+from canbench.firmware.ckbot.edge_steering import edge_steering
 from canbench.firmware.runtime.mcu import Mcu
 from canbench.plant.ckbot.edge_roll import (
-    EdgeRollParams,
     EdgeRollPlant,
-    Leg,
     load_edge_roll_params,
-    rectangle_corners,
     rectangle_legs,
 )
 from canbench.plant.ckbot.servo_module import ServoModule, load_servo_params
@@ -48,20 +42,21 @@ from canbench.tools.benches.ckbot_modules import (
     servo_module_node,
     wheel_module_node,
 )
-from canbench.tools.ckbot_cluster import Cluster
+from canbench.tools.benches.edge_roll_hosts import (
+    ARM_ID,
+    CHANNEL,
+    LEFT_ID,
+    RIGHT_ID,
+    MotionCapture,
+    PathDriver,
+)
 from canbench.tools.planning.edge_roll_bench_grasp import planned_grasp
 from canbench.tools.scenario import BenchScenario, Parameter
 
-CHANNEL = "ckbot"
 BITRATE_BPS = 250_000  # CKBot: CAN at 250 kbit/s
-LEFT_ID, RIGHT_ID, ARM_ID = 1, 2, 3
 PLANT_STEP_S = 0.005  # assumed: 200 Hz for the analytic plant and the module mechanics
 TRACE_PERIOD_S = 0.1
-DRIVER_PERIOD_S = 0.1
-DRIVER_REFRESH_S = 1.0  # the driver repeats its speed commands (a lost frame costs 1 s at most)
-DRIVER_START_S = 0.5  # after the modules' boot-up heartbeats
 LOST_LINGER_S = 1.0  # keep running this long after the object falls (for the plot)
-RAD_S_TO_RPM = 60.0 / (2.0 * math.pi)
 
 
 @dataclass(frozen=True)
@@ -73,111 +68,6 @@ class TracePoint:
     y_m: float
     distance_m: float
     held: bool
-
-
-def legs_for_distance(params: EdgeRollParams, distance_m: float) -> list[Leg]:
-    """Legs around the square until `distance_m`, the last one cut short."""
-    lap = rectangle_legs(params.path, 1)
-    lap_m = sum(leg.length_m for leg in lap)
-    legs: list[Leg] = []
-    remaining = distance_m
-    for leg in rectangle_legs(params.path, math.ceil(distance_m / lap_m) + 1):
-        if remaining <= 1e-9:
-            break
-        if leg.length_m <= remaining:
-            legs.append(leg)
-        else:
-            legs.append(Leg(remaining, leg.yaw_change_rad * remaining / leg.length_m))
-        remaining -= leg.length_m
-    return legs
-
-
-class PathDriver:
-    """The host that drives the square: leg after leg, wheel speeds by time, via the cluster."""
-
-    def __init__(self, world: World, params: EdgeRollParams, speed_m_s: float, distance_m: float):
-        self.kernel = world.kernel
-        self.bus = CanbenchBus(CHANNEL, world=world, node_name="driver")
-        self.cluster = Cluster(self.bus)
-        self.params = params
-        self.speed_m_s = speed_m_s
-        self.legs = legs_for_distance(params, distance_m)
-        self.leg_index = -1
-        self.leg_ends_s: list[float] = []
-        self.started_at_s: float | None = None
-        self.done = False
-        self.last_sent_s = -math.inf
-        self.commands_sent = 0
-        self.task = self.kernel.every(DRIVER_PERIOD_S, self.step, name="driver")
-
-    def step(self) -> None:
-        self.cluster.poll()
-        now = self.kernel.now_s
-        if self.done:
-            return
-        if self.started_at_s is None:
-            if now < DRIVER_START_S or not {LEFT_ID, RIGHT_ID} <= set(self.cluster.modules):
-                return
-            self.started_at_s = now
-            t = now
-            for leg in self.legs:
-                t += leg.length_m / self.speed_m_s
-                self.leg_ends_s.append(t)
-        index = next((i for i, end in enumerate(self.leg_ends_s) if now < end), None)
-        if index is None:
-            self._send_speeds(0.0, 0.0)
-            self.done = True
-            return
-        if index != self.leg_index or now - self.last_sent_s >= DRIVER_REFRESH_S:
-            self.leg_index = index
-            left, right = self.legs[index].wheel_speeds(self.params.base, self.speed_m_s)
-            self._send_speeds(left, right)
-
-    def _send_speeds(self, left_rad_s: float, right_rad_s: float) -> None:
-        """M1 turns with the left wheel; M2 is mounted mirrored and turns the other way."""
-        for node_id, rpm in (
-            (LEFT_ID, left_rad_s * RAD_S_TO_RPM),
-            (RIGHT_ID, -right_rad_s * RAD_S_TO_RPM),
-        ):
-            if node_id in self.cluster.modules:
-                self.cluster.set_speed(node_id, rpm)
-                self.commands_sent += 1
-        self.last_sent_s = self.kernel.now_s
-
-    def close(self) -> None:
-        self.task.stop()
-        self.bus.shutdown()
-
-
-class MotionCapture:
-    """Samples h at a fixed rate (with the plant's noise) and publishes it after its latency."""
-
-    def __init__(self, world: World, plant: EdgeRollPlant, rate_hz: float, latency_s: float):
-        self.kernel = world.kernel
-        self.plant = plant
-        self.latency_s = latency_s
-        self.bus = CanbenchBus(CHANNEL, world=world, node_name="mocap")
-        self.sequence = 0
-        self.sequence_total = 0
-        self.tx_failures = 0
-        self.task = self.kernel.every(1.0 / rate_hz, self.sample, name="mocap")
-
-    def sample(self) -> None:
-        payload = mocap_payload(self.plant.measured_h_m(), self.sequence)
-        self.sequence = (self.sequence + 1) & 0xFF
-        self.sequence_total += 1
-        msg = can.Message(arbitration_id=MOCAP_ID, data=payload, is_extended_id=False)
-        self.kernel.call_later(self.latency_s, lambda: self._send(msg))
-
-    def _send(self, msg: can.Message) -> None:
-        try:
-            self.bus.send(msg)
-        except can.CanError:  # TX queue full: the sample is lost, and counted
-            self.tx_failures += 1
-
-    def close(self) -> None:
-        self.task.stop()
-        self.bus.shutdown()
 
 
 class EdgeRollBench:
@@ -355,81 +245,9 @@ class EdgeRollBench:
     # -- figure ------------------------------------------------------------------------------
     def plot(self, path: Path, others: list[EdgeRollBench] | None = None) -> None:
         """Fig. 12 style: h - h0 against time, the arm angle, and the path on the floor."""
+        from canbench.tools.benches.edge_roll_plot import plot_runs
+
         plot_runs([self, *(others or [])], path)
-
-
-def plot_runs(benches: list[EdgeRollBench], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    rows = len(benches)
-    fig = plt.figure(figsize=(12, 3.2 * rows + 0.9), constrained_layout=True)
-    grid = fig.add_gridspec(rows + 1, 2, width_ratios=(1.6, 1), height_ratios=(*[1] * rows, 0.2))
-    path_ax = fig.add_subplot(grid[:rows, 1])
-    first = benches[0]
-    # the legs start at (turn radius, 0) of the rectangle; the base starts at the origin
-    shift_m = first.params.path.turn_radius_m
-    corners = rectangle_corners(first.params.path)
-    corners = [(x - shift_m, y) for x, y in corners + corners[:1]]
-    path_ax.plot(*zip(*corners, strict=True), color="0.7", ls="--", lw=1, label="2.4 m x 1.55 m")
-    h_ax = None
-    for row, bench in enumerate(benches):
-        label = "steering on" if bench.steering else "steering off"
-        t = [p.time_s for p in bench.trace]
-        h_ax = fig.add_subplot(grid[row, 0], sharex=None)
-        g = bench.grasp
-        h_ax.axhspan((g.h_min_m - g.h0_m) * 1e3, (g.h_max_m - g.h0_m) * 1e3, color="g", alpha=0.06)
-        for bound in (g.h_min_m, g.h_max_m):
-            h_ax.axhline((bound - g.h0_m) * 1e3, color="r", lw=0.8, ls=":")
-        h_ax.plot(t, [p.h_error_m * 1e3 for p in bench.trace], lw=1.0, label="h - h0")
-        s = bench.plant.state
-        title = f"({chr(ord('a') + row)}) {label}: "
-        if s.lost_at_s is not None:
-            h_ax.axvline(s.lost_at_s, color="r", lw=1)
-            title += f"object lost at {s.lost_at_s:.1f} s after {s.lost_at_distance_m:.2f} m"
-        else:
-            title += f"object kept for {s.distance_m:.1f} m, peak |h - h0| "
-            title += f"{bench.peak_error_m * 1e3:.1f} mm"
-        h_ax.set_title(title, fontsize=10)
-        h_ax.set_ylabel("axial error h - h0 [mm]")
-        h_ax.grid(alpha=0.3)
-        speed = bench.driver.speed_m_s
-        top = h_ax.secondary_xaxis(
-            "top", functions=(lambda t, v=speed: t * v, lambda d, v=speed: d / v)
-        )
-        top.set_xlabel("distance rolled [m]", fontsize=8)
-        arm_ax = h_ax.twinx()
-        arm_ax.plot(t, [p.arm_deg for p in bench.trace], color="tab:orange", lw=0.8, alpha=0.8)
-        arm_ax.set_ylabel("arm M3 [deg]", color="tab:orange")
-        arm_ax.set_ylim(-20, 20)
-        xs = [p.x_m for p in bench.trace if p.held]
-        ys = [p.y_m for p in bench.trace if p.held]
-        path_ax.plot(xs, ys, lw=1.2, label=f"{label}: path while the object is held")
-        if s.lost_at_s is not None:
-            path_ax.plot([s.x_m], [s.y_m], "rx", ms=8)
-    assert h_ax is not None
-    h_ax.set_xlabel("time [s]")
-    summary_ax = fig.add_subplot(grid[len(benches), 0])
-    summary_ax.axis("off")
-    summary_ax.text(
-        0.0,
-        1.0,
-        "Integral steering u = Ki * int(h - h0) dt, |u| <= 17 deg, sent to M3 over CAN;\n"
-        "dotted red lines: the planner's secure band of h (the grasp is lost outside it);\n"
-        "orange: the steering arm's angle (M3, right axis).",
-        va="top",
-        fontsize=9,
-    )
-    path_ax.set_aspect("equal")
-    path_ax.set_xlabel("x [m]")
-    path_ax.set_ylabel("y [m]")
-    path_ax.set_title("base path (x: object lost)", fontsize=10)
-    path_ax.legend(fontsize=8, loc="center")
-    path_ax.grid(alpha=0.3)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 class EdgeRollScenario(BenchScenario):

@@ -33,7 +33,8 @@ from canbench.firmware.ckbot.config import EdgeSteeringParams, load_firmware_par
 from canbench.plant.ckbot.edge_roll import EdgeRollPlant, load_edge_roll_params
 from canbench.plant.ckbot.servo_module import ServoModule, load_servo_params
 from canbench.plant.world import World
-from canbench.tools.benches.edge_roll import EdgeRollBench, legs_for_distance
+from canbench.tools.benches.edge_roll import EdgeRollBench
+from canbench.tools.benches.edge_roll_hosts import legs_for_distance
 from canbench.tools.planning.edge_roll_bench_grasp import planned_grasp
 
 PAPER_DISTANCE_M = 15.9

@@ -12,7 +12,8 @@ import argparse
 from pathlib import Path
 
 from canbench.plant.world import World
-from canbench.tools.benches.edge_roll import EdgeRollBench, plot_runs
+from canbench.tools.benches.edge_roll import EdgeRollBench
+from canbench.tools.benches.edge_roll_plot import plot_runs
 
 
 def run(steering: bool, seed: int) -> EdgeRollBench:
