@@ -56,6 +56,7 @@ from canbench.firmware.ckbot.protocol import (
     slack_command,
     speed_command,
 )
+from canbench.tools.host_send import queued
 
 DROP_AFTER_S = 2.0  # CKBot host: a module silent for 2.0 s is gone
 SDO_TIMEOUT_S = 0.1  # assumed: a module answers within a few of its 10 ms loops
@@ -274,13 +275,10 @@ class Cluster:
 
     # -- commands (never block) ---------------------------------------------------------------
     def _send(self, arbitration_id: int, data: bytes) -> bool:
-        msg = can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
-        try:
-            self.bus.send(msg)
-        except can.CanError:
-            self.tx_failures += 1
-            return False
-        return True
+        if queued(self.bus, arbitration_id, data):
+            return True
+        self.tx_failures += 1
+        return False
 
     def _module(self, node_id: int) -> ModuleInfo:
         check_node_id(node_id)

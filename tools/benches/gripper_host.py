@@ -20,6 +20,7 @@ from canbench.firmware.supervisor.host_interface import (
     Command,
     HostInterface,
 )
+from canbench.tools.host_send import queued
 
 CHANNEL = "can0"
 BITRATE_BPS = 1_000_000  # bus contract
@@ -71,13 +72,10 @@ class HostNode:
 
     def send_raw(self, data: bytes) -> bool:
         """Queue a GripperCommand; a full TX queue is counted (python-can's CanError)."""
-        msg = can.Message(arbitration_id=GRIPPER_COMMAND_ID, data=data, is_extended_id=False)
-        try:
-            self.bus.send(msg)
-        except can.CanError:
-            self.tx_failures += 1
-            return False
-        return True
+        if queued(self.bus, GRIPPER_COMMAND_ID, data):
+            return True
+        self.tx_failures += 1
+        return False
 
     def _on_frame(self, msg: can.Message) -> None:
         """Frames from the wire are untrusted: a malformed one is counted, never raised."""

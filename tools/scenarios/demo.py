@@ -10,11 +10,10 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import can
-
 from canbench.busdrivers.interface import CanbenchBus
 from canbench.plant.can.message import CanFrame
 from canbench.plant.can.wire import CanWire
+from canbench.tools.host_send import queued
 from canbench.tools.scenario import Parameter, Scenario
 
 SENSOR_ID = 0x020  # clear of every CANopen service and CKBot identifier
@@ -75,12 +74,10 @@ class DemoScenario(Scenario):
 
     def _send(self, bus: CanbenchBus, can_id: int, data: bytes | bytearray) -> bool:
         """Queue a frame; a full TX queue is counted, as a node counts a refused send."""
-        try:
-            bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
-        except can.CanError:
-            self.tx_failures[bus.controller.name] += 1
-            return False
-        return True
+        if queued(bus, can_id, data):
+            return True
+        self.tx_failures[bus.controller.name] += 1
+        return False
 
     def result(self) -> dict[str, Any]:
         return {
