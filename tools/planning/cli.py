@@ -3,9 +3,11 @@
     canbench plan edge-roll [--mu-effector MU] [--mu-effector-b MU] [--mu-ground MU]
                             [--radius-m R] [--d-m D] [--aperture-rad PSI] [--samples N]
                             [--json FILE] [--plot FILE.png]
+    canbench plan whole-arm [--layout L] [--object hexagon|square|triangle|random]
+                            [--object-x-mm X] [--object-y-mm Y] [--object-angle-deg A]
+                            [--seed N] [--json FILE] [--plot FILE.png]
 
-Registered from tools/cli.py by `add_plan_command`; a later planner (whole-arm) adds its own
-`_add_<kind>` beside `_add_edge_roll`.
+Registered from tools/cli.py by `add_plan_command`; each planner has its `_add_<kind>`.
 """
 
 from __future__ import annotations
@@ -39,9 +41,12 @@ class PlanError(ValueError):
 
 def add_plan_command(commands: Any) -> None:
     """Add `plan` and its planners to the top-level sub-parsers of `canbench`."""
-    plan = commands.add_parser("plan", help="grasp planners (seed 000 s.V: edge-roll)")
+    plan = commands.add_parser(
+        "plan", help="grasp planners (seed 000 s.V: edge-roll; seed 001 s.4: whole-arm)"
+    )
     kinds = plan.add_subparsers(dest="kind", metavar="KIND", required=True)
     _add_edge_roll(kinds)
+    _add_whole_arm(kinds)
 
 
 def _unit_interval_float(text: str) -> float:
@@ -140,3 +145,88 @@ def _summary_line(report: dict[str, Any]) -> str:
         line + f"; recommended grasp h = {r['h_m']} m, theta = {r['theta_deg']} deg, "
         f"phi = {r['phi_deg']} deg; secure for h in {r['h_band_m']} m"
     )
+
+
+def _finite_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
+
+
+def _add_whole_arm(kinds: Any) -> None:
+    from canbench.tools.planning.convex_polygon import OBJECT_KINDS
+
+    p = kinds.add_parser("whole-arm", help="restraint analysis, preshape (cage) and squeeze")
+    p.add_argument("--layout", default="two_arms", help="a layout of plant/config/whole_arm.toml")
+    p.add_argument("--object", choices=OBJECT_KINDS, default="hexagon")
+    p.add_argument("--object-x-mm", type=_finite_float, help="default: the layout's placement")
+    p.add_argument("--object-y-mm", type=_finite_float)
+    p.add_argument("--object-angle-deg", type=_finite_float)
+    p.add_argument("--seed", type=int, default=0, help="the random object's seed (0)")
+    p.add_argument("--json", type=Path, metavar="FILE", help="write the plan as JSON")
+    p.add_argument("--plot", type=Path, metavar="FILE.png", help="draw the plan")
+    p.set_defaults(handler=cmd_plan_whole_arm)
+
+
+def cmd_plan_whole_arm(args: argparse.Namespace, out: TextIO) -> int:
+    """Plan; a planning failure is the answer (exit 1, one line), not an error."""
+    from canbench.tools.output_paths import OutputPathError, check_outputs
+    from canbench.tools.planning.whole_arm_plan import PlanningFailure, plan_grasp, plan_to_json
+    from canbench.tools.planning.whole_arm_problem import build_problem, default_pose
+
+    try:
+        check_outputs({"json": args.json, "plot": args.plot})
+    except OutputPathError as exc:
+        raise PlanError(str(exc)) from None
+    try:
+        x_m, y_m, angle_rad = default_pose(args.layout)
+    except ValueError as exc:
+        raise PlanError(f"layout {args.layout!r}: {exc}") from None
+    if args.object_x_mm is not None:
+        x_m = args.object_x_mm / 1000.0
+    if args.object_y_mm is not None:
+        y_m = args.object_y_mm / 1000.0
+    if args.object_angle_deg is not None:
+        angle_rad = math.radians(args.object_angle_deg)
+    rng = np.random.default_rng(args.seed)
+    try:
+        problem, settings = build_problem(args.layout, args.object, (x_m, y_m, angle_rad), rng)
+        plan = plan_grasp(problem, settings)
+    except PlanningFailure as exc:
+        out.write(f"planning failure: {exc}\n")
+        _write_json(args.json, {"feasible": False, "failure": str(exc)})
+        return 1
+    report = {
+        "feasible": True,
+        "layout": args.layout,
+        "object": args.object,
+        **plan_to_json(plan, problem),
+    }
+    pair = report["contact_pair"]
+    out.write(
+        f"{args.layout}, {args.object}: {pair['kind']} pair {pair['features']} "
+        f"D = {pair['separation_m'] * 1000:.1f} mm, cage gap "
+        f"{pair['cage_gap_m'][0] * 1000:.1f}-{pair['cage_gap_m'][1] * 1000:.1f} mm; preshape gap "
+        f"{plan.preshape_gap_m * 1000:.1f} mm, squeeze to {plan.squeeze_gap_m * 1000:.1f} mm; "
+        f"thresholds {[round(max(t), 3) for t in plan.thresholds_nm]} N m\n"
+    )
+    _write_json(args.json, report)
+    if args.plot:
+        from canbench.tools.output_files import atomic_output
+        from canbench.tools.planning.whole_arm_plot import plot_plan
+
+        with atomic_output(args.plot) as partial:
+            plot_plan(problem, plan, partial, f"{args.layout}, {args.object}")
+    return 0
+
+
+def _write_json(path: Path | None, report: dict[str, Any]) -> None:
+    from canbench.tools.output_files import atomic_output
+
+    if path is not None:
+        with atomic_output(path) as partial:
+            partial.write_text(json.dumps(report, indent=1) + "\n")
