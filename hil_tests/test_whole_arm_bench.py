@@ -1,11 +1,15 @@
-"""The whole-arm grasping bench over CAN reproduces seed 001, s.4: the host planner preshapes
-the two 3-module CKBot arms into a cage, squeezes with the effector distance decreasing
-monotonically, by position commands only, and stops once the joints are still and their torques
-pass the threshold; the object ends held in equilibrium. With 13 modules at a high command rate
-the 250 kbit/s wire saturates and the result says so."""
+"""The whole-arm grasping bench over CAN reproduces seed 001, s.4: the host follows the plan
+of the whole-arm planner (restraint analysis, IK preshape, squeeze along eta), preshapes the two
+3-module CKBot arms into a cage, squeezes with the effector distance decreasing monotonically,
+by position commands only, and stops once the joints are still and their torques pass the
+planned thresholds; the object ends held in equilibrium. An object moved away before the squeeze
+ends as "no contact". With 13 modules at a high command rate the 250 kbit/s wire saturates and
+the result says so."""
 
 from __future__ import annotations
 
+import json
+import math
 import statistics
 
 import pytest
@@ -19,17 +23,29 @@ from canbench.firmware.ckbot.protocol import (
 )
 from canbench.plant.world import World
 from canbench.tools.benches.whole_arm import (
+    Motion,
     WholeArmBench,
     check_squeeze_monotonic,
-    load_plan,
 )
+from canbench.tools.cli import main
 from canbench.tools.runner import RunOptions, run_scenario
 from canbench.tools.scenario import ScenarioError
 
 
-def run_bench(layout: str = "two_arms", rate_hz: float = 50.0, seconds: float = 10.0):
-    world = World(0)
-    bench = WholeArmBench(world, layout=layout, command_rate_hz=rate_hz)
+def run_bench(
+    layout: str = "two_arms",
+    rate_hz: float = 50.0,
+    seconds: float = 10.0,
+    seed: int = 0,
+    faults: tuple[str, ...] = (),
+    **objects,
+):
+    world = World(seed)
+    bench = WholeArmBench(world, layout=layout, command_rate_hz=rate_hz, **objects)
+    if faults:
+        from canbench.tools.fault_spec import FaultInjector
+
+        FaultInjector(world.kernel, bench.fault_targets()).inject_all(faults)
     senders: dict[str, set[int]] = {}
 
     def tap(event) -> None:
@@ -38,10 +54,12 @@ def run_bench(layout: str = "two_arms", rate_hz: float = 50.0, seconds: float = 
 
     bench.wire.add_tap(tap)
     bench.hold_speeds_m_s = []  # the object's speed every 10 ms of the hold phase
+    bench.hold_xy_m = []  # and its position
 
     def sample() -> None:
         if bench.planner.phase == "hold":
             bench.hold_speeds_m_s.append(bench.plant.state.object_speed_m_s)
+            bench.hold_xy_m.append(bench.plant.state.object_pose[:2])
 
     world.kernel.every(0.01, sample, name="test.hold_speed")
     world.kernel.run_until(bench.finished, seconds)
@@ -84,16 +102,19 @@ def test_the_object_ends_held_in_equilibrium(grasp):
 def test_the_squeeze_closes_the_effectors_monotonically(grasp):
     bench, _ = grasp
     distances = bench.squeeze_distances_m
-    assert distances[-1] < distances[0] - 0.005
+    # from the cage's middle to contact: the plan's preshape gap less its contact gap (5 mm)
+    closed_m = bench.plan["preshape_gap_m"] - bench.plan["contact_gap_m"]
+    assert distances[0] - distances[-1] == pytest.approx(closed_m, abs=1.5e-3)
     assert all(b <= a + 3e-4 for a, b in zip(distances[:-1], distances[1:], strict=True))
 
 
 def test_joint_torques_pass_the_threshold_and_stay_limited(grasp):
     bench, _ = grasp
     r = bench.result()
-    threshold = r["torque_threshold_nm"]
-    for row in bench.planner.arm_torques_nm():  # what the modules reported over CAN
-        assert max(abs(t) for t in row) > threshold
+    thresholds = r["torque_thresholds_nm"]
+    assert thresholds == [max(t) for t in bench.plan["thresholds_nm"]]  # from the planned squeeze
+    for row, threshold in zip(bench.planner.arm_torques_nm(), thresholds, strict=True):
+        assert max(abs(t) for t in row) > threshold  # what the modules reported over CAN
     limit_nm = bench.params.servo.gearmotor.torque_limit_nm
     assert all(abs(t) <= limit_nm + 1e-9 for t in r["joint_torques_nm"])
     reported = r["reported_torques_nm"]
@@ -112,15 +133,106 @@ def test_position_commands_only(grasp):
     assert all(v == 0 for v in bench.result()["rejected_frames"].values())
 
 
-def test_a_non_monotonic_squeeze_is_refused():
-    bench = WholeArmBench(World(0))
-    params = bench.params
-    bench.close()
-    _, waypoints = load_plan("two_arms")
-    preshape, squeeze = waypoints[-2].joints_deg, waypoints[-1].joints_deg
-    check_squeeze_monotonic(params, preshape, squeeze)
+def test_the_squeeze_is_monotonic_on_the_reported_joints(grasp):
+    """The host's own check: the effector distance through the forward kinematics of the
+    joint positions the modules reported never rises by more than the pot noise allows."""
+    bench, _ = grasp
+    measured = bench.result()["squeeze_measured"]
+    assert measured["samples"] > 20 and measured["monotonic"]
+    assert measured["end_m"] < measured["start_m"] - 0.005
+
+
+def test_a_non_monotonic_squeeze_is_refused(grasp):
+    bench, _ = grasp
+    squeeze = bench.planner.motions[-1]
+    check_squeeze_monotonic(bench.params, squeeze)
+    opening = Motion("open", "squeeze", 1.0, squeeze.joints_deg[::-1])
     with pytest.raises(ScenarioError, match="not monotonic"):
-        check_squeeze_monotonic(params, squeeze, preshape)  # opening, not squeezing
+        check_squeeze_monotonic(bench.params, opening)
+
+
+@pytest.mark.parametrize(
+    ("seed", "objects"),
+    [
+        (1, {"object_kind": "square"}),
+        (2, {"object_kind": "triangle", "object_pose": (0.0, 0.0, math.radians(90.0))}),
+        (3, {"object_kind": "hexagon", "object_pose": (0.0, 0.01, math.radians(5.0))}),
+    ],
+)
+def test_other_objects_and_poses_are_planned_and_held(seed, objects):
+    """Plant truth: every effector on the object, the object at rest (under 1 mm/s over the
+    0.5 s hold: it moves less than 0.5 mm; the contact solver's twitches, as in the fixture's
+    run, have no net motion), the true effector distance never rising through the squeeze."""
+    bench, _ = run_bench(seed=seed, **objects)
+    r = bench.result()
+    assert r["planned"] and r["termination"].startswith("stopped moving")
+    assert all(bench.plant.state.effector_contacts) and r["object_held"]
+    assert statistics.median(bench.hold_speeds_m_s) < 1e-3
+    assert math.dist(bench.hold_xy_m[0], bench.hold_xy_m[-1]) < 0.5e-3
+    d = bench.squeeze_distances_m
+    assert all(b <= a + 3e-4 for a, b in zip(d[:-1], d[1:], strict=True))
+
+
+def pushed_before_squeeze_m(bench) -> float:
+    """Plant truth: how far the object moved from its placement before the squeeze began."""
+    px, py = bench.params.placement.x_m, bench.params.placement.y_m
+    return max(
+        math.hypot(x - px, y - py)
+        for _t, _d, (x, y), phase in bench.trace
+        if phase in ("discover", "configure", "preshape")
+    )
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="the planner checks links, not the effector arcs, on the joint-space line to the "
+    "approach: the arcs sweep these objects 1.5-2.6 cm before the cage (a known failure)",
+)
+@pytest.mark.parametrize(
+    ("seed", "objects"),
+    [
+        (0, {"object_kind": "hexagon"}),
+        (1, {"object_kind": "square"}),
+        (2, {"object_kind": "triangle", "object_pose": (0.0, 0.0, math.radians(90.0))}),
+    ],
+)
+def test_the_preshape_leaves_the_object_where_it_was(seed, objects):
+    bench, _ = run_bench(seed=seed, **objects)
+    assert pushed_before_squeeze_m(bench) < 0.002
+
+
+def test_an_object_moved_away_before_the_squeeze_ends_as_no_contact():
+    """displace:object@2.0: 150 mm up, out of the cage, while the arms approach it. The arms
+    reach the squeeze's end untouched, still, with torques under the planned thresholds."""
+    bench, _ = run_bench(faults=("displace:object@2.0:dy=150",))
+    r = bench.result()
+    assert r["termination"].startswith("no contact")
+    assert not r["object_held"] and not any(bench.plant.state.effector_contacts)
+
+
+def test_a_cage_out_of_reach_is_a_planning_failure():
+    with pytest.raises(ScenarioError, match="planning failure"):
+        WholeArmBench(World(0), object_kind="triangle")  # no vertex pair along the arms
+    with pytest.raises(ScenarioError, match="no planned cage"):
+        WholeArmBench(World(0), layout="thirteen", object_kind="square")
+
+
+def test_a_written_plan_runs_from_the_command_line(tmp_path):
+    plan = tmp_path / "plan.json"
+    summary = tmp_path / "summary.json"
+    args = ["plan", "whole-arm", "--object", "square"]
+    assert main([*args, "--json", str(plan)]) == 0
+    code = main(
+        ["run", "whole-arm", "--set", f"plan={plan}", "--duration", "8", "--summary", str(summary)]
+    )
+    assert code == 0
+    result = json.loads(summary.read_text())["result"]
+    assert result["object_held"] and result["planned"]
+    assert result["contact_pair"] == json.loads(plan.read_text())["contact_pair"]["features"]
+    other = json.loads(plan.read_text())
+    other["layout"] = "thirteen"
+    plan.write_text(json.dumps(other))
+    assert main(["run", "whole-arm", "--set", f"plan={plan}", "--duration", "1"]) == 2
 
 
 def test_thirteen_modules_saturate_the_wire_at_a_high_command_rate():

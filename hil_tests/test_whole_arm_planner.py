@@ -21,11 +21,17 @@ from canbench.tools.planning.whole_arm_plan import (
     plan_grasp,
     split,
 )
-from canbench.tools.planning.whole_arm_problem import build_problem
+from canbench.tools.planning.whole_arm_problem import (
+    build_problem,
+    layout_params,
+    object_polygon,
+)
 
 
 def plan_for(kind: str = "hexagon", pose=(0.0, 0.0, 0.0), seed: int = 0):
-    problem, settings = build_problem("two_arms", kind, pose, np.random.default_rng(seed))
+    rng = np.random.default_rng(seed)
+    local = object_polygon(kind, layout_params("two_arms"), rng, 100)
+    problem, settings = build_problem("two_arms", local, pose)
     return problem, settings, plan_grasp(problem, settings)
 
 

@@ -34,6 +34,7 @@ Grammar (also `FAULT_SPEC_HELP`, shown by `canbench run --help`):
                                    |P| <= 15800 (1.58 %, the most any CAN bit timing tolerates)
     sensor:NAME:MODE [@T] [for=S] [sigma=V] [fraction=F] [value=V] [rail=high|low]
         MODE: open, noisy, disconnect, missing-edges, stuck, saturated, clear
+    displace:OBJECT@T [dx=MM] [dy=MM]  a plant's object moved by (dx, dy) mm and let go
 
 Examples: corrupt:can0:p=0.01   drop:can0:id=0x181:from=1.0:to=2.0   babble:can0:id=0x000:from=2
 reset:drive_squeeze@3.0   brown-out:drive_right@1.0:for=0.2   sensor:pot:open@2.0
@@ -73,13 +74,15 @@ lists a,b and ranges a-b.
   drift:NODE:ppm=P (from power-on; |P| <= 15800)
   sensor:NAME:MODE[@T][:for=S] with MODE open | noisy[:sigma=V] | disconnect |
          missing-edges[:fraction=F] | stuck[:value=V] | saturated[:rail=high|low] | clear
+  displace:OBJECT@T[:dx=MM][:dy=MM] (a plant's object moved and let go)
 examples: corrupt:can0:p=0.01  drop:can0:id=0x181:from=1:to=2  delay:can0:id=0x080:by=2ms
           babble:can0:id=0x000:from=2  reset:drive_squeeze@3  sensor:pot:open@2"""
 
 FRAME_KINDS = {"drop": FaultKind.DROP, "corrupt": FaultKind.CORRUPT, "delay": FaultKind.DELAY}
 NODE_KINDS = ("bus-off", "disconnect", "reset", "brown-out", "hold-reset", "overrun", "drift")
 SENSOR_MODES = ("open", "noisy", "disconnect", "missing-edges", "stuck", "saturated", "clear")
-FAULT_KINDS = (*FRAME_KINDS, "babble", "spoof", *NODE_KINDS, "sensor")
+FAULT_KINDS = (*FRAME_KINDS, "babble", "spoof", *NODE_KINDS, "sensor", "displace")
+MAX_DISPLACEMENT_MM = 1000.0  # a displacement further than a metre leaves any bench's table
 
 #: Option keys each kind accepts ("at" is always accepted, through "@T" or at=T).
 _FRAME_KEYS = {"id", "sender", "from", "to", "for", "p", "count"}
@@ -97,6 +100,7 @@ _KEYS: dict[str, set[str]] = {
     "overrun": {"by", "task", "for"},
     "drift": {"ppm"},
     "sensor": {"for", "sigma", "fraction", "value", "rail"},
+    "displace": {"dx", "dy"},
 }
 _REQUIRED: dict[str, set[str]] = {
     "delay": {"by"},
@@ -267,6 +271,11 @@ def _convert(key: str, value: str, text: str) -> Any:
             if key == "sigma" and number < 0:
                 raise _Invalid("a noise level is not negative")
             return number
+        if key in ("dx", "dy"):
+            number = float(value)
+            if not (math.isfinite(number) and abs(number) <= MAX_DISPLACEMENT_MM):
+                raise _Invalid(f"a displacement within +-{MAX_DISPLACEMENT_MM:g} mm")
+            return number
         if key == "rail":
             if value.lower() not in ("high", "low"):
                 raise _Invalid("rail is high or low")
@@ -344,6 +353,8 @@ def _check_consistency(kind: str, mode: str | None, options: dict[str, Any], tex
         raise _bad(text, "for= must be positive")
     if kind == "drift" and "at" in options:
         raise _bad(text, "drift is the oscillator's from power-on: no @T")
+    if kind == "displace" and not ("dx" in options or "dy" in options):
+        raise _bad(text, "displace needs dx= or dy=")
     if kind == "sensor":
         extra = {"sigma": "noisy", "fraction": "missing-edges", "value": "stuck"}
         for key, needs in extra.items():
@@ -369,12 +380,14 @@ class FaultInjector:
     """Aims parsed specs at a scenario's targets and schedules them on its kernel.
 
     targets: {"wires": {name: CanWire}, "nodes": {name: Mcu|CanbenchBus|CanController},
-    "sensors": {name: sensor object or HAL pin}} as `Scenario.fault_targets()` returns it.
+    "sensors": {name: sensor object or HAL pin}, "objects": {name: a plant with
+    `displace_object(dx_m, dy_m)`}} as `Scenario.fault_targets()` returns it.
     """
 
     def __init__(self, kernel: Kernel, targets: Mapping[str, Mapping[str, Any]]) -> None:
         self.kernel = kernel
-        self.targets = {kind: dict(targets.get(kind, {})) for kind in ("wires", "nodes", "sensors")}
+        kinds = ("wires", "nodes", "sensors", "objects")
+        self.targets = {kind: dict(targets.get(kind, {})) for kind in kinds}
         self.events: list[FaultEvent] = []
         self.frame_faults: list[FrameFault] = []
         self.babblers: list[BabblingNode] = []
@@ -401,6 +414,8 @@ class FaultInjector:
             self._spoof(parsed)
         elif parsed.kind == "sensor":
             self._sensor_fault(parsed)
+        elif parsed.kind == "displace":
+            self._displace(parsed)
         else:
             self._node_fault(parsed)
         return parsed
@@ -574,6 +589,16 @@ class FaultInjector:
         self._at(spec, at_s, lambda: adapter(mode, spec.options))
         if "for" in spec.options:
             self._at(spec, at_s + spec.options["for"], lambda: adapter("clear", {}))
+
+    def _displace(self, spec: FaultSpec) -> None:
+        plant = self._target("objects", spec)
+        dx_mm, dy_mm = spec.options.get("dx", 0.0), spec.options.get("dy", 0.0)
+
+        def move() -> str:
+            plant.displace_object(dx_mm / 1000.0, dy_mm / 1000.0)
+            return f"{spec.target} moved by ({dx_mm:g}, {dy_mm:g}) mm"
+
+        self._at(spec, spec.options.get("at", 0.0), move)
 
     def pin_fault(self, pin: Any, name: str) -> _PinFault:
         key = id(pin)

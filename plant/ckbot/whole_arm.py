@@ -197,8 +197,16 @@ class _Joint:
 class WholeArmPlant:
     """Build with params and a Generator; `modules` are the HAL-facing servo modules."""
 
-    def __init__(self, params: WholeArmParams, rng: np.random.Generator) -> None:
+    def __init__(
+        self,
+        params: WholeArmParams,
+        rng: np.random.Generator,
+        object_vertices_m: tuple[tuple[float, float], ...] | None = None,
+    ) -> None:
+        """object_vertices_m: the object's convex outline about its centre (default: the
+        regular polygon of params.object); placed at params.placement either way."""
         self.params = params
+        self._object_vertices_m = object_vertices_m
         self.time_s = 0.0
         self.space = pymunk.Space()
         self.space.iterations = params.world.solver_iterations
@@ -301,10 +309,14 @@ class WholeArmPlant:
 
     def _build_object(self) -> pymunk.Body:
         o, place = self.params.object, self.params.placement
-        vertices = [
-            (o.circumradius_m * math.cos(a), o.circumradius_m * math.sin(a))
-            for a in np.linspace(0.0, 2.0 * math.pi, o.sides, endpoint=False)
-        ]
+        vertices = (
+            list(self._object_vertices_m)
+            if self._object_vertices_m is not None
+            else [
+                (o.circumradius_m * math.cos(a), o.circumradius_m * math.sin(a))
+                for a in np.linspace(0.0, 2.0 * math.pi, o.sides, endpoint=False)
+            ]
+        )
         body = pymunk.Body(o.mass_kg, pymunk.moment_for_poly(o.mass_kg, vertices))
         body.position = (place.x_m, place.y_m)
         body.angle = place.angle_rad
@@ -322,6 +334,16 @@ class WholeArmPlant:
         self.space.add(slide, spin)
         self._object_shape = shape
         return body
+
+    def displace_object(self, dx_m: float, dy_m: float) -> None:
+        """A disturbance: someone moves the object by (dx, dy) and lets go (at rest)."""
+        body = self.object_body
+        body.position = (body.position.x + dx_m, body.position.y + dy_m)
+        body.velocity = (0.0, 0.0)
+        body.angular_velocity = 0.0
+        self.space.reindex_shapes_for_body(body)
+        self._start_xy = (self._start_xy[0] + dx_m, self._start_xy[1] + dy_m)
+        self._state = None
 
     # -- stepping -----------------------------------------------------------------------------
     def step(self, dt_s: float) -> None:

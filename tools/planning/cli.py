@@ -175,8 +175,8 @@ def _add_whole_arm(kinds: Any) -> None:
 def cmd_plan_whole_arm(args: argparse.Namespace, out: TextIO) -> int:
     """Plan; a planning failure is the answer (exit 1, one line), not an error."""
     from canbench.tools.output_paths import OutputPathError, check_outputs
-    from canbench.tools.planning.whole_arm_plan import PlanningFailure, plan_grasp, plan_to_json
-    from canbench.tools.planning.whole_arm_problem import build_problem, default_pose
+    from canbench.tools.planning.whole_arm_plan import PlanningFailure
+    from canbench.tools.planning.whole_arm_problem import default_pose, plan_document
 
     try:
         check_outputs({"json": args.json, "plot": args.plot})
@@ -184,8 +184,8 @@ def cmd_plan_whole_arm(args: argparse.Namespace, out: TextIO) -> int:
         raise PlanError(str(exc)) from None
     try:
         x_m, y_m, angle_rad = default_pose(args.layout)
-    except ValueError as exc:
-        raise PlanError(f"layout {args.layout!r}: {exc}") from None
+    except PlanningFailure as exc:
+        raise PlanError(str(exc)) from None
     if args.object_x_mm is not None:
         x_m = args.object_x_mm / 1000.0
     if args.object_y_mm is not None:
@@ -193,19 +193,13 @@ def cmd_plan_whole_arm(args: argparse.Namespace, out: TextIO) -> int:
     if args.object_angle_deg is not None:
         angle_rad = math.radians(args.object_angle_deg)
     rng = np.random.default_rng(args.seed)
+    pose = (x_m, y_m, angle_rad)
     try:
-        problem, settings = build_problem(args.layout, args.object, (x_m, y_m, angle_rad), rng)
-        plan = plan_grasp(problem, settings)
+        report, problem, plan = plan_document(args.layout, args.object, pose, rng)
     except PlanningFailure as exc:
         out.write(f"planning failure: {exc}\n")
         _write_json(args.json, {"feasible": False, "failure": str(exc)})
         return 1
-    report = {
-        "feasible": True,
-        "layout": args.layout,
-        "object": args.object,
-        **plan_to_json(plan, problem),
-    }
     pair = report["contact_pair"]
     out.write(
         f"{args.layout}, {args.object}: {pair['kind']} pair {pair['features']} "

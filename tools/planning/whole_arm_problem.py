@@ -7,9 +7,9 @@ config.toml), the planner's own settings from whole_arm_planner.toml beside this
 
 from __future__ import annotations
 
-import math
 import tomllib
 from importlib import resources
+from typing import Any
 
 import numpy as np
 
@@ -24,7 +24,13 @@ from canbench.tools.planning.convex_polygon import (
 )
 from canbench.tools.planning.curved_restraint import CircularEffector, synthesize_contact_pairs
 from canbench.tools.planning.planar_chain import Chain
-from canbench.tools.planning.whole_arm_plan import PlannerSettings, PlanningFailure, Problem
+from canbench.tools.planning.whole_arm_plan import (
+    PlannerSettings,
+    PlanningFailure,
+    Problem,
+    plan_grasp,
+    plan_to_json,
+)
 
 
 def load_settings() -> tuple[PlannerSettings, int]:
@@ -66,18 +72,11 @@ def object_polygon(
 
 
 def build_problem(
-    layout: str,
-    kind: str,
-    pose: tuple[float, float, float],
-    rng: np.random.Generator,
+    layout: str, local_polygon: Polygon, pose: tuple[float, float, float]
 ) -> tuple[Problem, PlannerSettings]:
-    """pose: object x_m, y_m, angle_rad in the bench's world frame."""
-    try:
-        params = load_whole_arm_params(layout)
-    except ParameterError as exc:
-        raise PlanningFailure(f"layout {layout!r}: {exc}") from None
-    settings, draws = load_settings()
-    polygon = transformed(object_polygon(kind, params, rng, draws), *pose)
+    """The object's outline about its centre, placed at pose (x_m, y_m, angle_rad)."""
+    params = layout_params(layout)
+    settings, _ = load_settings()
     arms = tuple(
         Chain(
             (a.base_x_m, a.base_y_m),
@@ -91,7 +90,7 @@ def build_problem(
     problem = Problem(
         arms=arms,
         initial_q=tuple(a.initial_joint_angles_rad for a in params.arms),
-        obstacle=polygon,
+        obstacle=transformed(local_polygon, *pose),
         effector=effector_of(params),
         wall_m=params.effector.thickness_m,
         link_width_m=params.link.width_m,
@@ -99,11 +98,33 @@ def build_problem(
     return problem, settings
 
 
+def layout_params(layout: str) -> WholeArmParams:
+    try:
+        return load_whole_arm_params(layout)
+    except ParameterError as exc:
+        raise PlanningFailure(f"layout {layout!r}: {exc}") from None
+
+
 def default_pose(layout: str) -> tuple[float, float, float]:
     """The layout's object placement from the plant's config (x_m, y_m, angle_rad)."""
-    place = load_whole_arm_params(layout).placement
+    place = layout_params(layout).placement
     return place.x_m, place.y_m, place.angle_rad
 
 
-def degrees_pose(x_mm: float, y_mm: float, angle_deg: float) -> tuple[float, float, float]:
-    return x_mm / 1000.0, y_mm / 1000.0, math.radians(angle_deg)
+def plan_document(
+    layout: str, kind: str, pose: tuple[float, float, float], rng: np.random.Generator
+) -> tuple[dict[str, Any], Problem, Any]:
+    """Plan for a layout and object: the plan's JSON (what `--plan FILE` reads), the problem
+    and the plan; PlanningFailure when there is none."""
+    local = object_polygon(kind, layout_params(layout), rng, load_settings()[1])
+    problem, settings = build_problem(layout, local, pose)
+    plan = plan_grasp(problem, settings)
+    document = {
+        "feasible": True,
+        "layout": layout,
+        "object": kind,
+        "object_local_m": [list(v) for v in local],
+        "object_pose": list(pose),
+        **plan_to_json(plan, problem),
+    }
+    return document, problem, plan
