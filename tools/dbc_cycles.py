@@ -95,11 +95,11 @@ def demo_cycles() -> dict[str, Cycle]:
 
 
 def whole_arm_cycles(node_ids: tuple[int, ...]) -> dict[str, Cycle]:
-    from canbench.tools.benches.whole_arm import WholeArmScenario, load_plan
+    from canbench.tools.benches.whole_arm import WholeArmScenario, load_planner_params
 
     defaults = {p.name: p.default for p in WholeArmScenario.parameters}
     command = Cycle(1.0 / defaults["command_rate_hz"])
-    status = Cycle(load_plan(defaults["layout"])[0].status_period_ms / 1000.0)
+    status = Cycle(load_planner_params()[0].status_period_ms / 1000.0)
     cycles = {f"CkbotCommand_{n}": command for n in node_ids}
     return cycles | {f"CkbotStatus_{n}": status for n in node_ids}
 
