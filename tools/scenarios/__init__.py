@@ -1,18 +1,36 @@
-"""The scenarios `canbench run` knows, imported only when asked for."""
+"""The scenarios `canbench run` knows: every `canbench.scenarios` entry point, imported only when
+asked for. canbench registers its own benches the same way (`pyproject.toml`), so a bench in a
+package of its own appears in `canbench list`, `canbench run` and the pytest plugin's marker
+once installed (see docs/BENCH_PLUGINS.md)."""
 
 from __future__ import annotations
 
 import importlib
+from importlib.metadata import entry_points
 
 from canbench.tools.scenario import Scenario, ScenarioError
 
-#: name -> "module:Class"; a bench registers here once it exists.
-SCENARIOS: dict[str, str] = {
-    "demo": "canbench.tools.scenarios.demo:DemoScenario",
-    "edge-roll": "canbench.tools.benches.edge_roll:EdgeRollScenario",
-    "whole-arm": "canbench.tools.benches.whole_arm:WholeArmScenario",
-    "gripper": "canbench.tools.benches.gripper:GripperScenario",
-}
+ENTRY_POINT_GROUP = "canbench.scenarios"
+
+
+def _registered() -> dict[str, str]:
+    """name -> "module:Class" of every installed bench; the first distribution to claim a
+    name keeps it (canbench's own benches come first, so a plugin cannot shadow them)."""
+    found: dict[str, str] = {}
+    points = sorted(entry_points(group=ENTRY_POINT_GROUP), key=_canbench_first)
+    for point in points:
+        found.setdefault(point.name, point.value)
+    return found
+
+
+def _canbench_first(point: object) -> tuple[bool, str]:
+    dist = getattr(point, "dist", None)
+    name = getattr(dist, "name", "") or ""
+    return (name != "canbench", name)
+
+
+#: name -> "module:Class" (read once per process, like python-can's interface list)
+SCENARIOS: dict[str, str] = _registered()
 
 
 def scenario_names() -> list[str]:
@@ -29,9 +47,9 @@ def load_scenario(name: str) -> type[Scenario]:
     try:
         found = getattr(importlib.import_module(module_name), class_name)
     except (ImportError, AttributeError) as exc:
-        if name in SCENARIOS:
-            raise
-        raise ScenarioError(f"cannot load scenario {name!r}: {exc}") from None
+        if name in SCENARIOS and module_name.startswith("canbench."):
+            raise  # canbench's own bench failing to import is a bug, not a user's mistake
+        raise ScenarioError(f"cannot load scenario {name!r} ({target}): {exc}") from None
     if not (isinstance(found, type) and issubclass(found, Scenario)):
-        raise ScenarioError(f"{name!r} is not a Scenario class")
+        raise ScenarioError(f"{name!r} ({target}) is not a canbench Scenario class")
     return found
