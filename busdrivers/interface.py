@@ -206,7 +206,8 @@ class CanbenchBus(BusABC):
         rate = self.world.threaded_lockstep_rate
         start_ns, start_wall = kernel.now_ns, time.perf_counter()
         end_ns = MAX_TIME_NS if timeout is None else start_ns + round(timeout * NS_PER_S)
-        while not self._rx and kernel.now_ns < end_ns:
+        # a pacer that starts meanwhile drives the kernel from then on: one driver at a time
+        while not self._rx and kernel.now_ns < end_ns and not self.world.paced:
             with kernel.lock:
                 if timeout is None and kernel.next_event_ns() is None:
                     break  # nothing is left that could send a frame

@@ -89,11 +89,11 @@ def run(seconds: float, slice_s: float, skip: int) -> dict[str, dict[str, Any]]:
     pacer = world.pacer = RealtimePacer(world.kernel, 1.0, slice_s=slice_s)
     try:
         bridge.start()
+        sender.send_periodic(frame, PERIOD_S)
+        pacer.start(seconds)  # before the readers: a reader's recv never drives the kernel itself
         for reader in readers.values():
             reader.start()
-        sender.send_periodic(frame, PERIOD_S)
         ref_task = ref_tx.send_periodic(frame, PERIOD_S)
-        pacer.start(seconds)
         time.sleep(seconds)
         ref_task.stop()
         report = pacer.stop()
