@@ -178,11 +178,18 @@ def decode_frame(db: Database, msg: can.Message) -> DecodedFrame:
         **base,
         message_name=message.name,
         signals={k: _plain(v) for k, v in signals.items()},
-        units={signal.name: signal.unit or "" for signal in message.signals},
+        units=_units(message),
         hex_digits=_hex_digits(message),
     )
 
 
+# per message of a loaded DBC, not per frame (the frames share them and never change them)
+@lru_cache(maxsize=1024)
+def _units(message: Message) -> dict[str, str]:
+    return {signal.name: signal.unit or "" for signal in message.signals}
+
+
+@lru_cache(maxsize=1024)
 def _hex_digits(message: Message) -> dict[str, int]:
     """The signals the DBC marks for hex display, with the digits their length needs."""
     digits = {}
