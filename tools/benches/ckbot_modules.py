@@ -22,10 +22,18 @@ from canbench.firmware.runtime.mcu import AppFactory, Hal, Mcu
 from canbench.plant.ckbot.servo_module import ServoModule
 from canbench.plant.ckbot.wheel_module import WheelModule
 from canbench.plant.world import World
+from canbench.tools.scenario import Parameter
 
 ADC_VREF_V = 3.3  # assumed: the module MCU's ADC reference
 ADC_BITS = 12  # assumed: 12-bit SAR ADC
 MODULE_FIRMWARES = ("python", "c")
+#: the parameter every CKBot bench declares for the firmware its modules run
+MODULE_FIRMWARE_PARAMETER = Parameter(
+    "module_firmware",
+    "python",
+    "CKBot module firmware: the Python reference or C",
+    choices=MODULE_FIRMWARES,
+)
 
 
 class HBridgePins:

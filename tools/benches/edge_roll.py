@@ -37,7 +37,7 @@ from canbench.plant.ckbot.wheel_module import WheelModule, load_wheel_params
 from canbench.plant.kernel import PRIORITY_PLANT
 from canbench.plant.world import World
 from canbench.tools.benches.ckbot_modules import (
-    MODULE_FIRMWARES,
+    MODULE_FIRMWARE_PARAMETER,
     ModuleNode,
     servo_module_node,
     wheel_module_node,
@@ -264,12 +264,7 @@ class EdgeRollScenario(BenchScenario):
         ),
         Parameter("ki", 5.0, "integral gain Ki [rad/(m s)]", minimum=0.0, maximum=100.0),
         Parameter("reach_forward_m", 0.0, "grasp ahead of M3's axis", minimum=-0.3, maximum=0.3),
-        Parameter(
-            "module_firmware",
-            "python",
-            "CKBot module firmware: the Python reference or C",
-            choices=MODULE_FIRMWARES,
-        ),  # fmt: skip
+        MODULE_FIRMWARE_PARAMETER,
     )
     default_duration_s = 600.0
 

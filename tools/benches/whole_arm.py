@@ -48,7 +48,11 @@ from canbench.plant.ckbot.whole_arm import (
 )
 from canbench.plant.kernel import PRIORITY_PLANT
 from canbench.plant.world import World
-from canbench.tools.benches.ckbot_modules import MODULE_FIRMWARES, ModuleNode, servo_module_node
+from canbench.tools.benches.ckbot_modules import (
+    MODULE_FIRMWARE_PARAMETER,
+    ModuleNode,
+    servo_module_node,
+)
 from canbench.tools.ckbot_cluster import OD_STATUS_PERIOD, Cluster
 from canbench.tools.planning.convex_polygon import OBJECT_KINDS, PolygonError
 from canbench.tools.scenario import BenchScenario, Parameter, ScenarioError
@@ -709,12 +713,7 @@ class WholeArmScenario(BenchScenario):
         Parameter(
             "command_rate_hz", 50.0, "planner command rate per module", minimum=1.0, maximum=2000
         ),
-        Parameter(
-            "module_firmware",
-            "python",
-            "CKBot module firmware: the Python reference or C",
-            choices=MODULE_FIRMWARES,
-        ),  # fmt: skip
+        MODULE_FIRMWARE_PARAMETER,
         Parameter(
             "object", "hexagon", "the object (random: seeded by the run)", choices=OBJECT_KINDS
         ),
