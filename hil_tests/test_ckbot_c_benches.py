@@ -9,19 +9,9 @@ from __future__ import annotations
 import pytest
 
 from canbench.tools.runner import RunOptions, run_scenario
+from hil_tests.ckbot_c_build import c_module_build  # noqa: F401 (autouse)
 
 PAPER_DISTANCE_M = 15.9
-
-
-@pytest.fixture(scope="module", autouse=True)
-def c_module_build(canbench_c_firmware, tmp_path_factory):
-    from canbench.firmware import ckbot_c
-
-    canbench_c_firmware(ckbot_c.sources())  # skips without a C compiler
-    patch = pytest.MonkeyPatch()
-    patch.setenv(ckbot_c.CACHE_ENV, str(tmp_path_factory.mktemp("ckbot_c_cache")))
-    yield
-    patch.undo()
 
 
 def run(scenario: str, firmware: str, tmp_path, seed: int = 0, **params) -> dict:

@@ -33,22 +33,11 @@ from canbench.plant.ckbot.wheel_module import WheelModule, load_wheel_params
 from canbench.plant.kernel import PRIORITY_PLANT
 from canbench.plant.world import World
 from canbench.tools.benches.ckbot_modules import servo_module_node, wheel_module_node
+from hil_tests.ckbot_c_build import c_module_build  # noqa: F401 (autouse)
 
 SERVO, WHEEL = 3, 9
 PLANT_DT_S = 0.001
 LOOP_PERIOD_S = load_firmware_params().module.loop_period_s
-
-
-@pytest.fixture(scope="module", autouse=True)
-def c_module_build(canbench_c_firmware, tmp_path_factory):
-    """The C module's build in this session's folder (not the user's cache)."""
-    from canbench.firmware import ckbot_c
-
-    canbench_c_firmware(ckbot_c.sources())  # skips without a C compiler
-    patch = pytest.MonkeyPatch()
-    patch.setenv(ckbot_c.CACHE_ENV, str(tmp_path_factory.mktemp("ckbot_c_cache")))
-    yield
-    patch.undo()
 
 
 def cmd(value: int) -> bytes:
