@@ -6,8 +6,6 @@ Every process a test starts is killed in a `finally`, whatever the test's outcom
 
 from __future__ import annotations
 
-import contextlib
-import importlib.util
 import io
 import json
 import os
@@ -16,7 +14,6 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import can
@@ -36,32 +33,18 @@ from canbench.busdrivers.serve_protocol import (
 )
 from canbench.plant.kernel import MAX_TIME_NS
 from canbench.plant.world import World
+from canbench.tools.benchmarks.serve import processes
 from canbench.tools.cli import main
 from canbench.tools.recorder import DEFAULT_EPOCH_S
 from canbench.tools.replay import read_log
 from canbench.tools.serve.time_grants import UNBOUNDED, TimeGrants
+from hil_tests import serve_clients
 
 HERE = Path(__file__).parent
 CLIENTS = [sys.executable, str(HERE / "serve_clients.py")]
 SERVE = [sys.executable, "-m", "canbench.tools.cli", "serve"]
-_spec = importlib.util.spec_from_file_location("serve_clients", HERE / "serve_clients.py")
-serve_clients = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(serve_clients)
 START_TIMEOUT_S = 30.0
 PROCESS_TIMEOUT_S = 120.0
-
-
-@contextlib.contextmanager
-def processes() -> Iterator[list[subprocess.Popen]]:
-    """Processes started in the block, killed at its end, whatever happened."""
-    started: list[subprocess.Popen] = []
-    try:
-        yield started
-    finally:
-        for process in started:
-            if process.poll() is None:
-                process.kill()
-            process.wait(timeout=10)
 
 
 def serve(started: list[subprocess.Popen], tmp_path: Path, *argv: str) -> tuple[str, Path]:

@@ -115,7 +115,8 @@ SERVE = [sys.executable, "-m", "canbench.tools.cli", "serve"]
 
 
 @contextlib.contextmanager
-def _processes() -> Iterator[list[subprocess.Popen]]:
+def processes() -> Iterator[list[subprocess.Popen]]:
+    """Processes started in the block, killed at its end, whatever happened."""
     started: list[subprocess.Popen] = []
     try:
         yield started
@@ -168,7 +169,7 @@ def lockstep(rounds: int, folder: Path) -> dict[str, float]:
             b.send(can.Message(arbitration_id=PONG_ID, data=msg.data, is_extended_id=False))
             assert a.recv(TIMEOUT_S) is not None
         in_process_s = time.perf_counter() - start
-    with _processes() as started:
+    with processes() as started:
         channel = _serve(started, folder, "--wait", "2", "--wire", f"can0:{BITRATE_BPS}")
         pong = _start(started, [*ROLE, "pong", channel, str(rounds)])
         ping = _start(started, [*ROLE, "ping", channel, str(rounds)])
@@ -184,7 +185,7 @@ def lockstep(rounds: int, folder: Path) -> dict[str, float]:
 
 
 def _exchange_realtime(channel: str, frames: int, rate_hz: float) -> dict[str, float]:
-    with _processes() as started:
+    with processes() as started:
         receiver = _start(started, [*ROLE, "receive", channel, str(frames)])
         sender = _start(started, [*ROLE, "send", channel, str(frames), str(rate_hz)])
         for process in (receiver, sender):
@@ -203,7 +204,7 @@ def _exchange_realtime(channel: str, frames: int, rate_hz: float) -> dict[str, f
 
 
 def realtime(frames: int, rate_hz: float, folder: Path) -> dict[str, Any]:
-    with _processes() as started:
+    with processes() as started:
         channel = _serve(started, folder, "--realtime", "--wait", "2", "--wire",
                          f"can0:{BITRATE_BPS}")  # fmt: skip
         served = _exchange_realtime(channel, frames, rate_hz)
