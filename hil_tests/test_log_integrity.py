@@ -60,12 +60,14 @@ def test_the_log_holds_frames_in_wire_order_with_their_payloads(tmp_path):
 
 
 # -- signals ----------------------------------------------------------------------------------
-def start_long_run(tmp_path, ext):
+FULL_LOAD_ARGS = ("--seed", "9", *(word for spec in FULL_LOAD for word in ("--fault", spec)))
+
+
+def start_long_run(tmp_path, ext, extra_args=FULL_LOAD_ARGS):
+    """A demo run in a CLI subprocess that goes on for ever, once its log has 64 KiB written."""
     log, summary = tmp_path / f"run{ext}", tmp_path / "summary.json"
-    args = ["run", "demo", "--duration", "100000", "--set", "rate_hz=2000", "--seed", "9"]
+    args = ["run", "demo", "--duration", "100000", "--set", "rate_hz=2000", *extra_args]
     args += ["--log", str(log), "--summary", str(summary), "--no-progress"]
-    for spec in FULL_LOAD:
-        args += ["--fault", spec]
     process = subprocess.Popen(
         [*CLI, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path
     )

@@ -15,6 +15,7 @@ import pytest
 
 from canbench.tools.output_files import atomic_output
 from canbench.tools.runner import RunOptions, run_scenario
+from hil_tests.test_log_integrity import start_long_run
 
 CLI = [sys.executable, "-m", "canbench.tools.cli"]
 WAIT_S = 60.0  # wall-clock bound on each subprocess step (never a measured timing)
@@ -146,21 +147,6 @@ def test_a_db_log_keeps_every_frame_every_time(tmp_path):
 
 
 # -- signals during shutdown ----------------------------------------------------------------------
-def start_long_run(tmp_path, ext):
-    log, summary = tmp_path / f"run{ext}", tmp_path / "summary.json"
-    args = ["run", "demo", "--duration", "100000", "--set", "rate_hz=2000", "--no-progress"]
-    args += ["--log", str(log), "--summary", str(summary), "--fault", "corrupt:can0:p=0.01"]
-    process = subprocess.Popen(
-        [*CLI, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path
-    )
-    deadline = time.monotonic() + WAIT_S
-    while not any(p.stat().st_size > 64 * 1024 for p in tmp_path.glob(f".{log.name}.partial*")):
-        assert process.poll() is None, process.stderr.read().decode()
-        assert time.monotonic() < deadline, "the run never started writing its log"
-        time.sleep(0.05)
-    return process, log, summary
-
-
 @pytest.mark.parametrize(
     ("first", "second", "code"),
     [
@@ -170,7 +156,9 @@ def start_long_run(tmp_path, ext):
     ],
 )
 def test_a_second_signal_does_not_cut_the_shutdown_short(tmp_path, first, second, code):
-    process, log, summary_path = start_long_run(tmp_path, ".blf")
+    process, log, summary_path = start_long_run(
+        tmp_path, ".blf", ("--fault", "corrupt:can0:p=0.01")
+    )
     process.send_signal(first)
     time.sleep(0.005)  # while the first one's shutdown is under way
     process.send_signal(second)
