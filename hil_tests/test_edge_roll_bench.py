@@ -16,7 +16,7 @@ from canbench.firmware.ckbot.edge_steering import MOCAP_ID, STEERING_STATE_ID
 from canbench.firmware.ckbot.protocol import COMMAND_BASE
 from canbench.plant.can.stats import BusStatistics
 from canbench.plant.world import World
-from canbench.tools.benches.edge_roll import ARM_ID, LEFT_ID, RIGHT_ID, EdgeRollBench
+from canbench.tools.benches.edge_roll import ARM_ID, LEFT_ID, RIGHT_ID, EdgeRollScenario
 from canbench.tools.runner import RunOptions, run_scenario
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -26,7 +26,7 @@ ARM_LIMIT_DEG = 17.0
 
 def run_bench(steering: bool, seed: int = 0, timeout_s: float = 600.0):
     world = World(seed)
-    bench = EdgeRollBench(world, steering=steering)
+    bench = EdgeRollScenario(world, {"steering": steering})
     stats = BusStatistics.attach(bench.wire)
     frames: list = []
     bench.wire.add_tap(lambda event: frames.append(event.msg) if event.msg is not None else None)
@@ -82,9 +82,9 @@ def test_steering_on_follows_the_square(steering_on):
     bench, _, _, _ = steering_on
     xs = [p.x_m for p in bench.trace]
     ys = [p.y_m for p in bench.trace]
-    r = bench.params.path.turn_radius_m
-    assert max(xs) - min(xs) == pytest.approx(bench.params.path.width_m, abs=0.1)
-    assert max(ys) - min(ys) == pytest.approx(bench.params.path.height_m, abs=0.1)
+    r = bench.config.path.turn_radius_m
+    assert max(xs) - min(xs) == pytest.approx(bench.config.path.width_m, abs=0.1)
+    assert max(ys) - min(ys) == pytest.approx(bench.config.path.height_m, abs=0.1)
     assert min(xs) == pytest.approx(-r, abs=0.1)
 
 

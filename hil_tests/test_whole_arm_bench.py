@@ -22,11 +22,8 @@ from canbench.firmware.ckbot.protocol import (
     STATUS_BASE,
 )
 from canbench.plant.world import World
-from canbench.tools.benches.whole_arm import (
-    Motion,
-    WholeArmBench,
-    check_squeeze_monotonic,
-)
+from canbench.tools.benches.whole_arm import WholeArmScenario
+from canbench.tools.benches.whole_arm_host import Motion, check_squeeze_monotonic
 from canbench.tools.cli import main
 from canbench.tools.runner import RunOptions, run_scenario
 from canbench.tools.scenario import ScenarioError
@@ -41,7 +38,7 @@ def run_bench(
     **objects,
 ):
     world = World(seed)
-    bench = WholeArmBench(world, layout=layout, command_rate_hz=rate_hz, **objects)
+    bench = WholeArmScenario(world, {"layout": layout, "command_rate_hz": rate_hz, **objects})
     if faults:
         from canbench.tools.fault_spec import FaultInjector
 
@@ -93,7 +90,7 @@ def test_the_object_ends_held_in_equilibrium(grasp):
     assert abs(state.object_angular_speed_rad_s) < 0.05
     assert r["object_offset_m"] < 0.015
     # vertex to vertex of the hexagon plus the two effector walls
-    o, e = bench.params.object, bench.params.effector
+    o, e = bench.config.object, bench.config.effector
     assert r["final_effector_distance_m"] == pytest.approx(
         2 * o.circumradius_m + 2 * e.thickness_m, abs=0.002
     )
@@ -115,7 +112,7 @@ def test_joint_torques_pass_the_threshold_and_stay_limited(grasp):
     assert thresholds == [max(t) for t in bench.plan["thresholds_nm"]]  # from the planned squeeze
     for row, threshold in zip(bench.planner.arm_torques_nm(), thresholds, strict=True):
         assert max(abs(t) for t in row) > threshold  # what the modules reported over CAN
-    limit_nm = bench.params.servo.gearmotor.torque_limit_nm
+    limit_nm = bench.config.servo.gearmotor.torque_limit_nm
     assert all(abs(t) <= limit_nm + 1e-9 for t in r["joint_torques_nm"])
     reported = r["reported_torques_nm"]
     truth = r["joint_torques_nm"]
@@ -145,18 +142,18 @@ def test_the_squeeze_is_monotonic_on_the_reported_joints(grasp):
 def test_a_non_monotonic_squeeze_is_refused(grasp):
     bench, _ = grasp
     squeeze = bench.planner.motions[-1]
-    check_squeeze_monotonic(bench.params, squeeze)
+    check_squeeze_monotonic(bench.config, squeeze)
     opening = Motion("open", "squeeze", 1.0, squeeze.joints_deg[::-1])
     with pytest.raises(ScenarioError, match="not monotonic"):
-        check_squeeze_monotonic(bench.params, opening)
+        check_squeeze_monotonic(bench.config, opening)
 
 
 @pytest.mark.parametrize(
     ("seed", "objects"),
     [
-        (1, {"object_kind": "square"}),
-        (2, {"object_kind": "triangle", "object_pose": (0.0, 0.0, math.radians(90.0))}),
-        (3, {"object_kind": "hexagon", "object_pose": (0.0, 0.01, math.radians(5.0))}),
+        (1, {"object": "square"}),
+        (2, {"object": "triangle", "object_angle_deg": 90.0}),
+        (3, {"object": "hexagon", "object_y_mm": 10.0, "object_angle_deg": 5.0}),
     ],
 )
 def test_other_objects_and_poses_are_planned_and_held(seed, objects):
@@ -175,7 +172,7 @@ def test_other_objects_and_poses_are_planned_and_held(seed, objects):
 
 def pushed_before_squeeze_m(bench) -> float:
     """Plant truth: how far the object moved from its placement before the squeeze began."""
-    px, py = bench.params.placement.x_m, bench.params.placement.y_m
+    px, py = bench.config.placement.x_m, bench.config.placement.y_m
     return max(
         math.hypot(x - px, y - py)
         for _t, _d, (x, y), phase in bench.trace
@@ -191,9 +188,9 @@ def pushed_before_squeeze_m(bench) -> float:
 @pytest.mark.parametrize(
     ("seed", "objects"),
     [
-        (0, {"object_kind": "hexagon"}),
-        (1, {"object_kind": "square"}),
-        (2, {"object_kind": "triangle", "object_pose": (0.0, 0.0, math.radians(90.0))}),
+        (0, {"object": "hexagon"}),
+        (1, {"object": "square"}),
+        (2, {"object": "triangle", "object_angle_deg": 90.0}),
     ],
 )
 def test_the_preshape_leaves_the_object_where_it_was(seed, objects):
@@ -212,9 +209,9 @@ def test_an_object_moved_away_before_the_squeeze_ends_as_no_contact():
 
 def test_a_cage_out_of_reach_is_a_planning_failure():
     with pytest.raises(ScenarioError, match="planning failure"):
-        WholeArmBench(World(0), object_kind="triangle")  # no vertex pair along the arms
+        WholeArmScenario(World(0), {"object": "triangle"})  # no vertex pair along the arms
     with pytest.raises(ScenarioError, match="no planned cage"):
-        WholeArmBench(World(0), layout="thirteen", object_kind="square")
+        WholeArmScenario(World(0), {"layout": "thirteen", "object": "square"})
 
 
 def test_a_written_plan_runs_from_the_command_line(tmp_path):
@@ -239,7 +236,7 @@ def test_thirteen_modules_saturate_the_wire_at_a_high_command_rate():
     slow, _ = run_bench("thirteen", 20.0, seconds=1.2)
     slow_bus = slow.result()["bus"]
     world = World(0)
-    fast = WholeArmBench(world, layout="thirteen", command_rate_hz=250.0)
+    fast = WholeArmScenario(world, {"layout": "thirteen", "command_rate_hz": 250.0})
     world.kernel.run_for(1.2)
     fast_bus = fast.result()["bus"]
     starved_status = fast.stats.per_id_frames.get(STATUS_BASE + 13, 0)

@@ -95,7 +95,8 @@ def demo_cycles() -> dict[str, Cycle]:
 
 
 def whole_arm_cycles(node_ids: tuple[int, ...]) -> dict[str, Cycle]:
-    from canbench.tools.benches.whole_arm import WholeArmScenario, load_planner_params
+    from canbench.tools.benches.whole_arm import WholeArmScenario
+    from canbench.tools.benches.whole_arm_host import load_planner_params
 
     defaults = {p.name: p.default for p in WholeArmScenario.parameters}
     command = Cycle(1.0 / defaults["command_rate_hz"])

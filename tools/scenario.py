@@ -185,32 +185,3 @@ class Scenario(ABC):
     def close(self) -> None:
         """Release buses and files; called once after the run, also after Ctrl-C."""
         return None
-
-
-class BenchScenario(Scenario):
-    """A scenario whose constructor builds `self.bench`, an object that does the work.
-
-    The bench keeps its own wire, fault targets, result, plot and close; this class only hands
-    the runner's questions to it.
-    """
-
-    bench: Any
-
-    @property
-    def primary_wire(self) -> CanWire:
-        return self.bench.wire
-
-    def fault_targets(self) -> dict[str, dict[str, Any]]:
-        return self.bench.fault_targets()
-
-    def finished(self) -> bool:
-        return self.bench.finished()
-
-    def result(self) -> dict[str, Any]:
-        return self.bench.result()
-
-    def plot(self, path: Path) -> None:
-        self.bench.plot(Path(path))
-
-    def close(self) -> None:
-        self.bench.close()

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,6 +28,7 @@ from typing import Any
 from canbench.firmware.ckbot.config import load_firmware_params
 from canbench.firmware.ckbot.edge_steering import edge_steering
 from canbench.firmware.runtime.mcu import Mcu
+from canbench.plant.can.wire import CanWire
 from canbench.plant.ckbot.edge_roll import (
     EdgeRollPlant,
     load_edge_roll_params,
@@ -51,7 +53,7 @@ from canbench.tools.benches.edge_roll_hosts import (
     PathDriver,
 )
 from canbench.tools.planning.edge_roll_bench_grasp import planned_grasp
-from canbench.tools.scenario import BenchScenario, Parameter
+from canbench.tools.scenario import Parameter, Scenario
 
 BITRATE_BPS = 250_000  # CKBot: CAN at 250 kbit/s
 PLANT_STEP_S = 0.005  # assumed: 200 Hz for the analytic plant and the module mechanics
@@ -70,54 +72,53 @@ class TracePoint:
     held: bool
 
 
-class EdgeRollBench:
+class EdgeRollScenario(Scenario):
     """Everything on one world: plants, module nodes, mocap, controller, driver."""
 
-    def __init__(
-        self,
-        world: World,
-        *,
-        steering: bool = True,
-        speed_m_s: float = 0.03,
-        distance_m: float = 15.9,
-        mocap_rate_hz: float = 50.0,
-        mocap_latency_s: float = 0.02,
-        misalignment_deg: float | None = None,
-        ki_rad_per_m_s: float | None = None,
-        phi_deg: float | None = None,
-        reach_forward_m: float | None = None,
-        module_firmware: str = "python",
-    ) -> None:
-        self.world = world
+    name = "edge-roll"
+    description = "CKBot mobile manipulator edge-rolling a cylinder around the 2.4 x 1.55 m square"
+    parameters = (
+        Parameter("steering", True, "integral steering of the effector arm on or off"),
+        Parameter("speed_m_s", 0.03, "base speed along the path", minimum=0.005, maximum=0.2),
+        Parameter("distance_m", 15.9, "path length to drive", minimum=0.1, maximum=100.0),
+        Parameter("mocap_rate_hz", 50.0, "motion-capture frame rate", minimum=1.0, maximum=500.0),
+        Parameter("mocap_latency_s", 0.02, "motion-capture latency", minimum=0.0, maximum=1.0),
+        Parameter(
+            "misalignment_deg", 3.0, "initial object heading error", minimum=-20.0, maximum=20.0
+        ),
+        Parameter("ki", 5.0, "integral gain Ki [rad/(m s)]", minimum=0.0, maximum=100.0),
+        Parameter("reach_forward_m", 0.0, "grasp ahead of M3's axis", minimum=-0.3, maximum=0.3),
+        MODULE_FIRMWARE_PARAMETER,
+    )
+    default_duration_s = 600.0
+
+    def __init__(self, world: World, params: Mapping[str, Any] | None = None) -> None:
+        super().__init__(world, params or {})
+        p = self.params
         kernel = world.kernel
         self.wire = world.wire(CHANNEL, BITRATE_BPS)
-        params = load_edge_roll_params()
-        if misalignment_deg is not None:
-            disturbance = dataclasses.replace(
-                params.disturbance, initial_misalignment_rad=math.radians(misalignment_deg)
-            )
-            params = dataclasses.replace(params, disturbance=disturbance)
-        if reach_forward_m is not None:
-            base = dataclasses.replace(params.base, reach_forward_m=reach_forward_m)
-            params = dataclasses.replace(params, base=base)
-        self.params = params
-        self.grasp = planned_grasp(params, None if phi_deg is None else math.radians(phi_deg))
-        self.steering = steering
-        self.plant = EdgeRollPlant(params, self.grasp, kernel.rng("edge-roll"))
+        config = load_edge_roll_params()
+        disturbance = dataclasses.replace(
+            config.disturbance, initial_misalignment_rad=math.radians(p["misalignment_deg"])
+        )
+        base = dataclasses.replace(config.base, reach_forward_m=p["reach_forward_m"])
+        self.config = config = dataclasses.replace(config, disturbance=disturbance, base=base)
+        self.grasp = planned_grasp(config)
+        self.steering = steering = p["steering"]
+        self.plant = EdgeRollPlant(config, self.grasp, kernel.rng("edge-roll"))
         wheel_params = load_wheel_params()
         self.left = WheelModule(wheel_params, kernel.rng("module1"))
         self.right = WheelModule(wheel_params, kernel.rng("module2"))
         self.arm = ServoModule(load_servo_params(), kernel.rng("module3"))
         firmware = load_firmware_params()
-        steering_params = dataclasses.replace(firmware.edge_steering, h0_m=self.grasp.h0_m)
-        if ki_rad_per_m_s is not None:
-            steering_params = dataclasses.replace(steering_params, ki_rad_per_m_s=ki_rad_per_m_s)
-        self.steering_params = steering_params
+        self.steering_params = steering_params = dataclasses.replace(
+            firmware.edge_steering, h0_m=self.grasp.h0_m, ki_rad_per_m_s=p["ki"]
+        )
         self.nodes: dict[str, ModuleNode] = {}
         nodes_options: dict[str, Any] = {
             "params": firmware,
             "channel": CHANNEL,
-            "firmware": module_firmware,
+            "firmware": p["module_firmware"],
         }
         for node in (
             wheel_module_node(world, LEFT_ID, self.left, **nodes_options),
@@ -131,8 +132,8 @@ class EdgeRollBench:
             edge_steering(ARM_ID, steering, steering_params),
             can_channels=(CHANNEL,),
         )
-        self.mocap = MotionCapture(world, self.plant, mocap_rate_hz, mocap_latency_s)
-        self.driver = PathDriver(world, params, speed_m_s, distance_m)
+        self.mocap = MotionCapture(world, self.plant, p["mocap_rate_hz"], p["mocap_latency_s"])
+        self.driver = PathDriver(world, config, p["speed_m_s"], p["distance_m"])
         self.trace: list[TracePoint] = []
         self.peak_error_m = 0.0
         self._closed_counters: dict[str, dict[str, int | None]] | None = None
@@ -174,14 +175,14 @@ class EdgeRollBench:
 
     def result(self) -> dict[str, Any]:
         s = self.plant.state
-        lap_m = sum(leg.length_m for leg in rectangle_legs(self.params.path, 1))
+        lap_m = sum(leg.length_m for leg in rectangle_legs(self.config.path, 1))
         travelled_m = s.lost_at_distance_m if s.lost_at_distance_m is not None else s.distance_m
         return {
             "steering": self.steering,
             "distance_m": round(s.distance_m, 4),
             "distance_with_object_m": round(travelled_m, 4),
             "laps_with_object": round(travelled_m / lap_m, 3),
-            "object_perimeters": round(travelled_m / self.params.object.perimeter_m, 1),
+            "object_perimeters": round(travelled_m / self.config.object.perimeter_m, 1),
             "object_kept": s.object_held,
             "lost_at_s": None if s.lost_at_s is None else round(s.lost_at_s, 3),
             "lost_at_distance_m": None
@@ -218,6 +219,10 @@ class EdgeRollBench:
             "module_errors": {name: int(getattr(apps[name], "errors", 0)) for name in self.nodes},
         }
 
+    @property
+    def primary_wire(self) -> CanWire:
+        return self.wire
+
     def fault_targets(self) -> dict[str, dict[str, Any]]:
         nodes: dict[str, Any] = {name: node.mcu for name, node in self.nodes.items()}
         nodes["edge_controller"] = self.controller
@@ -243,43 +248,8 @@ class EdgeRollBench:
         self.controller.hold_in_reset()
 
     # -- figure ------------------------------------------------------------------------------
-    def plot(self, path: Path, others: list[EdgeRollBench] | None = None) -> None:
+    def plot(self, path: Path, others: list[EdgeRollScenario] | None = None) -> None:
         """Fig. 12 style: h - h0 against time, the arm angle, and the path on the floor."""
         from canbench.tools.benches.edge_roll_plot import plot_runs
 
         plot_runs([self, *(others or [])], path)
-
-
-class EdgeRollScenario(BenchScenario):
-    name = "edge-roll"
-    description = "CKBot mobile manipulator edge-rolling a cylinder around the 2.4 x 1.55 m square"
-    parameters = (
-        Parameter("steering", True, "integral steering of the effector arm on or off"),
-        Parameter("speed_m_s", 0.03, "base speed along the path", minimum=0.005, maximum=0.2),
-        Parameter("distance_m", 15.9, "path length to drive", minimum=0.1, maximum=100.0),
-        Parameter("mocap_rate_hz", 50.0, "motion-capture frame rate", minimum=1.0, maximum=500.0),
-        Parameter("mocap_latency_s", 0.02, "motion-capture latency", minimum=0.0, maximum=1.0),
-        Parameter(
-            "misalignment_deg", 3.0, "initial object heading error", minimum=-20.0, maximum=20.0
-        ),
-        Parameter("ki", 5.0, "integral gain Ki [rad/(m s)]", minimum=0.0, maximum=100.0),
-        Parameter("reach_forward_m", 0.0, "grasp ahead of M3's axis", minimum=-0.3, maximum=0.3),
-        MODULE_FIRMWARE_PARAMETER,
-    )
-    default_duration_s = 600.0
-
-    def __init__(self, world: World, params: dict[str, Any]) -> None:
-        super().__init__(world, params)
-        p = self.params
-        self.bench = EdgeRollBench(
-            world,
-            steering=p["steering"],
-            speed_m_s=p["speed_m_s"],
-            distance_m=p["distance_m"],
-            mocap_rate_hz=p["mocap_rate_hz"],
-            mocap_latency_s=p["mocap_latency_s"],
-            misalignment_deg=p["misalignment_deg"],
-            ki_rad_per_m_s=p["ki"],
-            reach_forward_m=p["reach_forward_m"],
-            module_firmware=p["module_firmware"],
-        )

@@ -9,10 +9,10 @@ from typing import TYPE_CHECKING
 from canbench.plant.ckbot.edge_roll import rectangle_corners
 
 if TYPE_CHECKING:
-    from canbench.tools.benches.edge_roll import EdgeRollBench
+    from canbench.tools.benches.edge_roll import EdgeRollScenario
 
 
-def plot_runs(benches: list[EdgeRollBench], path: Path) -> None:
+def plot_runs(benches: list[EdgeRollScenario], path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -24,8 +24,8 @@ def plot_runs(benches: list[EdgeRollBench], path: Path) -> None:
     path_ax = fig.add_subplot(grid[:rows, 1])
     first = benches[0]
     # the legs start at (turn radius, 0) of the rectangle; the base starts at the origin
-    shift_m = first.params.path.turn_radius_m
-    corners = rectangle_corners(first.params.path)
+    shift_m = first.config.path.turn_radius_m
+    corners = rectangle_corners(first.config.path)
     corners = [(x - shift_m, y) for x, y in corners + corners[:1]]
     path_ax.plot(*zip(*corners, strict=True), color="0.7", ls="--", lw=1, label="2.4 m x 1.55 m")
     h_ax = None

@@ -33,7 +33,7 @@ from canbench.firmware.ckbot.config import EdgeSteeringParams, load_firmware_par
 from canbench.plant.ckbot.edge_roll import EdgeRollPlant, load_edge_roll_params
 from canbench.plant.ckbot.servo_module import ServoModule, load_servo_params
 from canbench.plant.world import World
-from canbench.tools.benches.edge_roll import EdgeRollBench
+from canbench.tools.benches.edge_roll import EdgeRollScenario
 from canbench.tools.benches.edge_roll_hosts import legs_for_distance
 from canbench.tools.planning.edge_roll_bench_grasp import planned_grasp
 
@@ -64,13 +64,9 @@ def run_bench(
     ki: float, latency_s: float, seed: int, extra: dict[str, float]
 ) -> tuple[float, bool, float]:
     world = World(seed)
-    bench = EdgeRollBench(
+    bench = EdgeRollScenario(
         world,
-        steering=True,
-        ki_rad_per_m_s=ki,
-        mocap_latency_s=latency_s,
-        distance_m=PAPER_DISTANCE_M,
-        **extra,
+        {"ki": ki, "mocap_latency_s": latency_s, "distance_m": PAPER_DISTANCE_M, **extra},
     )
     world.kernel.run_until(bench.finished, TIMEOUT_S)
     bench.close()
@@ -84,14 +80,13 @@ def run_loop(
     """The plant and M3 closed by the bench's loop in Python (module docstring)."""
     rate_hz = extra.pop("mocap_rate_hz", MOCAP_RATE_HZ)
     speed_m_s = extra.pop("speed_m_s", 0.03)
+    bench_defaults = EdgeRollScenario.resolve({})  # the same start as the bench's
     params = load_edge_roll_params()
-    if "misalignment_deg" in extra:
-        rad = math.radians(extra.pop("misalignment_deg"))
-        disturbance = dataclasses.replace(params.disturbance, initial_misalignment_rad=rad)
-        params = dataclasses.replace(params, disturbance=disturbance)
-    if "reach_forward_m" in extra:
-        base = dataclasses.replace(params.base, reach_forward_m=extra.pop("reach_forward_m"))
-        params = dataclasses.replace(params, base=base)
+    rad = math.radians(extra.pop("misalignment_deg", bench_defaults["misalignment_deg"]))
+    disturbance = dataclasses.replace(params.disturbance, initial_misalignment_rad=rad)
+    reach_m = extra.pop("reach_forward_m", bench_defaults["reach_forward_m"])
+    base = dataclasses.replace(params.base, reach_forward_m=reach_m)
+    params = dataclasses.replace(params, disturbance=disturbance, base=base)
     grasp = planned_grasp(params)
     world = World(seed)  # the same named random streams as the bench
     plant = EdgeRollPlant(params, grasp, world.kernel.rng("edge-roll"))

@@ -21,16 +21,16 @@ import time
 from typing import Any
 
 from canbench.plant.world import World
-from canbench.tools.benches.whole_arm import WholeArmBench
+from canbench.tools.benches.whole_arm import WholeArmScenario
 from canbench.tools.scenario import ScenarioError
 from canbench.tools.sweep.space import SpaceError, parse_seeds
 
-#: (label, bench keywords); the triangle turned 90 deg puts a vertex pair along the arms
+#: (label, bench parameters); the triangle turned 90 deg puts a vertex pair along the arms
 CASES: tuple[tuple[str, dict[str, Any]], ...] = (
-    ("two_arms hexagon", {"object_kind": "hexagon"}),
-    ("two_arms square", {"object_kind": "square"}),
-    ("two_arms triangle@90", {"object_kind": "triangle", "object_pose": (0.0, 0.0, math.pi / 2)}),
-    ("two_arms random", {"object_kind": "random"}),
+    ("two_arms hexagon", {"object": "hexagon"}),
+    ("two_arms square", {"object": "square"}),
+    ("two_arms triangle@90", {"object": "triangle", "object_angle_deg": 90.0}),
+    ("two_arms random", {"object": "random"}),
     ("thirteen hexagon 20 Hz", {"layout": "thirteen", "command_rate_hz": 20.0}),
     ("thirteen hexagon 250 Hz", {"layout": "thirteen", "command_rate_hz": 250.0}),
 )
@@ -40,7 +40,7 @@ LIMIT_S = 10.0
 def run_case(seed: int, options: dict[str, Any]) -> dict[str, Any]:
     world = World(seed)
     try:
-        bench = WholeArmBench(world, **options)
+        bench = WholeArmScenario(world, options)
     except ScenarioError as exc:
         return {"planned": False, "termination": str(exc)}
     speeds: list[float] = []
@@ -55,7 +55,7 @@ def run_case(seed: int, options: dict[str, Any]) -> dict[str, Any]:
     world.kernel.run_until(bench.finished, LIMIT_S)
     bench.close()
     r = bench.result()
-    place = bench.params.placement
+    place = bench.config.placement
     pushed = max(
         (
             math.hypot(x - place.x_m, y - place.y_m)

@@ -12,13 +12,13 @@ import argparse
 from pathlib import Path
 
 from canbench.plant.world import World
-from canbench.tools.benches.edge_roll import EdgeRollBench
+from canbench.tools.benches.edge_roll import EdgeRollScenario
 from canbench.tools.benches.edge_roll_plot import plot_runs
 
 
-def run(steering: bool, seed: int) -> EdgeRollBench:
+def run(steering: bool, seed: int) -> EdgeRollScenario:
     world = World(seed)
-    bench = EdgeRollBench(world, steering=steering)
+    bench = EdgeRollScenario(world, {"steering": steering})
     world.kernel.run_until(bench.finished, 600.0)
     bench.close()
     return bench
