@@ -3,18 +3,14 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
-import tomllib
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
-from typing import Any, TypeVar
 
-T = TypeVar("T")
+from canbench.firmware.runtime.config_file import ConfigError, ConfigFile
 
 
-class FirmwareConfigError(ValueError):
+class FirmwareConfigError(ConfigError):
     """The firmware config file is missing, malformed or holds an impossible value."""
 
 
@@ -114,32 +110,12 @@ class CkbotFirmwareParams:
     edge_steering: EdgeSteeringParams
 
 
-def _build(cls: type[T], table: Any, where: str) -> T:
-    if not isinstance(table, dict):
-        raise FirmwareConfigError(f"firmware config: table [{where}] is missing")
-    names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-    unknown = sorted(set(table) - names)
-    missing = sorted(names - set(table))
-    if unknown or missing:
-        raise FirmwareConfigError(
-            f"firmware config [{where}]: unknown {unknown or 'none'}, missing {missing or 'none'}"
-        )
-    return cls(**table)
-
-
 def load_firmware_params(path: Path | None = None) -> CkbotFirmwareParams:
     """The shipped config.toml (or `path`) as frozen dataclasses."""
-    try:
-        if path is None:
-            text = resources.files("canbench.firmware.ckbot").joinpath("config.toml").read_text()
-        else:
-            text = Path(path).read_text(encoding="utf-8")
-        config = tomllib.loads(text)
-    except (OSError, tomllib.TOMLDecodeError) as error:
-        raise FirmwareConfigError(f"cannot read CKBot firmware config: {error}") from None
+    config = ConfigFile.read("canbench.firmware.ckbot", "config.toml", path, FirmwareConfigError)
     return CkbotFirmwareParams(
-        module=_build(ModuleParams, config.get("module"), "module"),
-        servo=_build(ServoParams, config.get("servo"), "servo"),
-        wheel=_build(WheelParams, config.get("wheel"), "wheel"),
-        edge_steering=_build(EdgeSteeringParams, config.get("edge_steering"), "edge_steering"),
+        module=config.build(ModuleParams, "module"),
+        servo=config.build(ServoParams, "servo"),
+        wheel=config.build(WheelParams, "wheel"),
+        edge_steering=config.build(EdgeSteeringParams, "edge_steering"),
     )

@@ -4,11 +4,11 @@
 from __future__ import annotations
 
 import math
-import tomllib
-from dataclasses import dataclass, fields
-from importlib import resources
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Final
+
+from canbench.firmware.runtime.config_file import ConfigError, ConfigFile
 
 CONFIG_TOML: Final = "config.toml"
 INSTANCES: Final = ("squeeze", "left", "right")
@@ -16,7 +16,7 @@ POSITION_SENSORS: Final = ("pot", "encoder")
 KALMAN_GAINS: Final = ("steady", "full")
 
 
-class DriveConfigError(ValueError):
+class DriveConfigError(ConfigError):
     """A drive instance or parameter is missing, unknown or impossible."""
 
 
@@ -140,17 +140,6 @@ def load_drive_config(instance: str, path: Path | str | None = None) -> DriveCon
     """[common] + [instance] of the shipped config.toml (or of `path`)."""
     if instance not in INSTANCES:
         raise DriveConfigError(f"unknown drive instance {instance!r}; have {INSTANCES}")
-    if path is None:
-        text = resources.files("canbench.firmware.drive").joinpath(CONFIG_TOML).read_text()
-    else:
-        text = Path(path).read_text()
-    tables = tomllib.loads(text)
-    if "common" not in tables or instance not in tables:
-        raise DriveConfigError(f"{CONFIG_TOML} needs [common] and [{instance}]")
-    merged = {**tables["common"], **tables[instance], "instance": instance}
-    known = {f.name for f in fields(DriveConfig)}
-    unknown = sorted(set(merged) - known)
-    missing = sorted(known - set(merged))
-    if unknown or missing:
-        raise DriveConfigError(f"drive {instance!r}: unknown {unknown}, missing {missing}")
-    return DriveConfig(**merged)
+    config = ConfigFile.read("canbench.firmware.drive", CONFIG_TOML, path, DriveConfigError)
+    merged = {**config.table("common"), **config.table(instance)}
+    return config.build(DriveConfig, f"common + {instance}", merged, instance=instance)

@@ -4,16 +4,16 @@
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, fields, replace
-from importlib import resources
 from pathlib import Path
 from typing import Any, Final
+
+from canbench.firmware.runtime.config_file import ConfigError, ConfigFile
 
 CONFIG_TOML: Final = "config.toml"
 
 
-class SupervisorConfigError(ValueError):
+class SupervisorConfigError(ConfigError):
     """The supervisor configuration is incomplete or inconsistent."""
 
 
@@ -157,24 +157,16 @@ class SupervisorConfig:
 
 def load_supervisor_config(path: Path | None = None) -> SupervisorConfig:
     """Load config.toml (the shipped one unless `path` is given)."""
-    if path is None:
-        text = resources.files("canbench.firmware.supervisor").joinpath(CONFIG_TOML).read_text()
-    else:
-        text = Path(path).read_text()
-    tables = tomllib.loads(text)
-    sections = {
-        "bus": BusParams,
-        "drives": DriveNodes,
-        "mechanics": MechanicsParams,
-        "motion": MotionParams,
-        "grasp": GraspParams,
-    }
-    values = {}
-    for name, kind in sections.items():
-        if name not in tables:
-            raise SupervisorConfigError(f"{CONFIG_TOML}: missing table [{name}]")
-        try:
-            values[name] = kind(**tables[name])
-        except TypeError as exc:
-            raise SupervisorConfigError(f"{CONFIG_TOML} [{name}]: {exc}") from None
-    return SupervisorConfig(**values)
+    config = ConfigFile.read(
+        "canbench.firmware.supervisor", CONFIG_TOML, path, SupervisorConfigError
+    )
+    try:
+        return SupervisorConfig(
+            bus=config.build(BusParams, "bus"),
+            drives=config.build(DriveNodes, "drives"),
+            mechanics=config.build(MechanicsParams, "mechanics"),
+            motion=config.build(MotionParams, "motion"),
+            grasp=config.build(GraspParams, "grasp"),
+        )
+    except SupervisorConfigError as error:
+        raise SupervisorConfigError(f"{config.source}: {error}") from None

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from canbench.plant.ckbot.params import ParameterError
+from canbench.plant.config_file import ConfigError
 
 
 @dataclass(frozen=True)
@@ -19,7 +19,7 @@ class CurrentSenseParams:
 
     def __post_init__(self) -> None:
         if not self.gain_v_a > 0.0 or not self.rail_max_v > 0.0 or self.noise_std_v < 0.0:
-            raise ParameterError("current sense gain and rail must be > 0, noise >= 0")
+            raise ConfigError("current sense gain and rail must be > 0, noise >= 0")
 
     def current_a(self, voltage_v: float) -> float:
         """The inverse map for firmware: i = (v - offset) / gain."""

@@ -56,13 +56,7 @@ from typing import Any, Final
 
 import numpy as np
 
-from canbench.plant.ckbot.params import (
-    ParameterError,
-    build,
-    load_config,
-    require_positive,
-    section,
-)
+from canbench.plant.config_file import PLANT_PARAMETERS, ConfigError, ConfigFile, require_positive
 
 
 @dataclass(frozen=True)
@@ -117,7 +111,7 @@ class EffectorParams:
     def __post_init__(self) -> None:
         require_positive("effector", aperture_rad=self.aperture_rad)
         if min(self.contact_spacing_m, self.mu_a, self.mu_b, self.mu_ground) < 0.0:
-            raise ParameterError("effector: d and the friction coefficients must be >= 0")
+            raise ConfigError("effector: d and the friction coefficients must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -135,7 +129,7 @@ class GraspParams:
 
     def __post_init__(self) -> None:
         if self.secure and not self.h_min_m <= self.h0_m <= self.h_max_m:
-            raise ParameterError("grasp: a secure grasp needs h_min_m <= h0_m <= h_max_m")
+            raise ConfigError("grasp: a secure grasp needs h_min_m <= h0_m <= h_max_m")
 
     def rolls_forward(self) -> bool:
         """phi in the rolling window, positive: the object rolls the way the base drives."""
@@ -177,7 +171,7 @@ class PathParams:
             "path", width_m=self.width_m, height_m=self.height_m, turn_radius_m=self.turn_radius_m
         )
         if 2.0 * self.turn_radius_m > min(self.width_m, self.height_m):
-            raise ParameterError("path turn_radius_m is too large for the rectangle")
+            raise ConfigError("path turn_radius_m is too large for the rectangle")
 
 
 @dataclass(frozen=True)
@@ -204,10 +198,8 @@ _SECTIONS: Final = {
 
 def load_edge_roll_params(path: Path | None = None) -> EdgeRollParams:
     """Parameters from the shipped edge_roll.toml (or from `path`)."""
-    config = load_config("edge_roll.toml", path)
-    parts: dict[str, Any] = {
-        name: build(cls, section(config, name), name) for name, cls in _SECTIONS.items()
-    }
+    config = ConfigFile.read(PLANT_PARAMETERS, "edge_roll.toml", path)
+    parts: dict[str, Any] = {name: config.build(cls, name) for name, cls in _SECTIONS.items()}
     return EdgeRollParams(**parts)
 
 
@@ -417,7 +409,7 @@ def rectangle_legs(path: PathParams, laps: int = 1) -> list[Leg]:
     2 (width + height) - (8 - 2 pi) turn_radius metres long.
     """
     if laps < 1:
-        raise ParameterError(f"laps must be >= 1, got {laps}")
+        raise ConfigError(f"laps must be >= 1, got {laps}")
     radius_m = path.turn_radius_m
     arc = Leg(0.5 * math.pi * radius_m, 0.5 * math.pi)
     lap = [

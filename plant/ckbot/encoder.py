@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from canbench.plant.ckbot.params import require_positive
+from canbench.plant.config_file import require_positive
 
 
 @dataclass(frozen=True)

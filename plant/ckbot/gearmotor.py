@@ -20,7 +20,7 @@ import math
 from dataclasses import dataclass
 from functools import cached_property
 
-from canbench.plant.ckbot.params import ParameterError, require_positive
+from canbench.plant.config_file import ConfigError, require_positive
 
 
 class DriveCommandError(ValueError):
@@ -53,7 +53,7 @@ class GearmotorParams:
             torque_limit_nm=self.torque_limit_nm,
         )
         if not 0.0 < self.gear_efficiency <= 1.0:
-            raise ParameterError(
+            raise ConfigError(
                 f"gearmotor figures imply a gear efficiency of {self.gear_efficiency:.3f}, "
                 "outside (0, 1]"
             )

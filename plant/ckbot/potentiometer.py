@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from canbench.plant.ckbot.params import ParameterError
+from canbench.plant.config_file import ConfigError
 
 
 class PotFault(enum.Enum):
@@ -31,9 +31,9 @@ class PotentiometerParams:
 
     def __post_init__(self) -> None:
         if not self.angle_max_rad > self.angle_min_rad:
-            raise ParameterError("potentiometer angle_max_rad must exceed angle_min_rad")
+            raise ConfigError("potentiometer angle_max_rad must exceed angle_min_rad")
         if self.noise_std_v < 0.0 or self.fault_noise_std_v < 0.0:
-            raise ParameterError("potentiometer noise std must be >= 0")
+            raise ConfigError("potentiometer noise std must be >= 0")
 
     @property
     def volts_per_rad(self) -> float:

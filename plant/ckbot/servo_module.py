@@ -30,8 +30,8 @@ from canbench.plant.ckbot.gearmotor import (
     step_shaft_speed,
     torque_line,
 )
-from canbench.plant.ckbot.params import build, load_config, require_positive, section
 from canbench.plant.ckbot.potentiometer import Potentiometer, PotentiometerParams
+from canbench.plant.config_file import PLANT_PARAMETERS, ConfigFile, require_positive
 
 
 @dataclass(frozen=True)
@@ -57,16 +57,12 @@ class ServoModuleParams:
 
 def load_servo_params(path: Path | None = None) -> ServoModuleParams:
     """Servo-module parameters from the shipped ckbot.toml (or from `path`)."""
-    config = load_config("ckbot.toml", path)
+    config = ConfigFile.read(PLANT_PARAMETERS, "ckbot.toml", path)
     return ServoModuleParams(
-        gearmotor=build(GearmotorParams, section(config, "servo.gearmotor"), "servo.gearmotor"),
-        joint=build(JointParams, section(config, "servo.joint"), "servo.joint"),
-        potentiometer=build(
-            PotentiometerParams, section(config, "servo.potentiometer"), "servo.potentiometer"
-        ),
-        current_sense=build(
-            CurrentSenseParams, section(config, "servo.current_sense"), "servo.current_sense"
-        ),
+        gearmotor=config.build(GearmotorParams, "servo.gearmotor"),
+        joint=config.build(JointParams, "servo.joint"),
+        potentiometer=config.build(PotentiometerParams, "servo.potentiometer"),
+        current_sense=config.build(CurrentSenseParams, "servo.current_sense"),
     )
 
 

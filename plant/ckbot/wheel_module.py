@@ -19,7 +19,7 @@ import numpy as np
 from canbench.plant.ckbot.current_sense import CurrentSense, CurrentSenseParams
 from canbench.plant.ckbot.encoder import Encoder, EncoderParams
 from canbench.plant.ckbot.gearmotor import DriveCommand, GearmotorParams, step_shaft_speed
-from canbench.plant.ckbot.params import build, load_config, require_positive, section
+from canbench.plant.config_file import PLANT_PARAMETERS, ConfigFile, require_positive
 
 
 @dataclass(frozen=True)
@@ -40,14 +40,12 @@ class WheelModuleParams:
 
 def load_wheel_params(path: Path | None = None) -> WheelModuleParams:
     """Wheel-module parameters from the shipped ckbot.toml (or from `path`)."""
-    config = load_config("ckbot.toml", path)
+    config = ConfigFile.read(PLANT_PARAMETERS, "ckbot.toml", path)
     return WheelModuleParams(
-        gearmotor=build(GearmotorParams, section(config, "wheel.gearmotor"), "wheel.gearmotor"),
-        shaft=build(WheelShaftParams, section(config, "wheel.shaft"), "wheel.shaft"),
-        encoder=build(EncoderParams, section(config, "wheel.encoder"), "wheel.encoder"),
-        current_sense=build(
-            CurrentSenseParams, section(config, "wheel.current_sense"), "wheel.current_sense"
-        ),
+        gearmotor=config.build(GearmotorParams, "wheel.gearmotor"),
+        shaft=config.build(WheelShaftParams, "wheel.shaft"),
+        encoder=config.build(EncoderParams, "wheel.encoder"),
+        current_sense=config.build(CurrentSenseParams, "wheel.current_sense"),
     )
 
 

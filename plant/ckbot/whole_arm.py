@@ -33,14 +33,8 @@ from typing import Any
 import numpy as np
 import pymunk
 
-from canbench.plant.ckbot.params import (
-    ParameterError,
-    build,
-    load_config,
-    require_positive,
-    section,
-)
 from canbench.plant.ckbot.servo_module import ServoModule, ServoModuleParams, load_servo_params
+from canbench.plant.config_file import PLANT_PARAMETERS, ConfigError, ConfigFile, require_positive
 
 
 @dataclass(frozen=True)
@@ -64,7 +58,7 @@ class EffectorParams:
     def __post_init__(self) -> None:
         require_positive("effector", arc_radius_m=self.arc_radius_m, segments=self.segments)
         if not 0.0 < self.arc_half_angle_rad < math.pi / 2:
-            raise ParameterError("effector arc_half_angle_rad must lie in (0, pi/2)")
+            raise ConfigError("effector arc_half_angle_rad must lie in (0, pi/2)")
 
 
 @dataclass(frozen=True)
@@ -78,7 +72,7 @@ class ObjectParams:
 
     def __post_init__(self) -> None:
         if self.sides < 3:
-            raise ParameterError(f"object needs at least 3 sides, got {self.sides}")
+            raise ConfigError(f"object needs at least 3 sides, got {self.sides}")
         require_positive(
             "object",
             circumradius_m=self.circumradius_m,
@@ -104,7 +98,7 @@ class ArmParams:
 
     def __post_init__(self) -> None:
         if self.modules < 1 or len(self.initial_joint_angles_rad) != self.modules:
-            raise ParameterError(
+            raise ConfigError(
                 f"arm {self.name}: needs modules >= 1 and one initial angle per module"
             )
 
@@ -133,27 +127,27 @@ class WholeArmParams:
 
 def load_whole_arm_params(layout: str = "two_arms", path: Path | None = None) -> WholeArmParams:
     """Parameters for `layout` ("two_arms" or "thirteen") from the shipped whole_arm.toml."""
-    config = load_config("whole_arm.toml", path)
+    config = ConfigFile.read(PLANT_PARAMETERS, "whole_arm.toml", path)
     where = f"layouts.{layout}"
-    arms_raw = section(config, where).get("arm", [])
+    arms_raw = config.table(where).get("arm", [])
     if not arms_raw:
-        raise ParameterError(f"[{where}] defines no arm")
-    arms = tuple(_arm(raw, where) for raw in arms_raw)
+        raise config.error(where, "defines no arm")
+    arms = tuple(_arm(config, raw, where) for raw in arms_raw)
     return WholeArmParams(
-        link=build(LinkParams, section(config, "link"), "link"),
-        effector=build(EffectorParams, section(config, "effector"), "effector"),
-        object=build(ObjectParams, section(config, "object"), "object"),
-        world=build(WorldParams, section(config, "world"), "world"),
+        link=config.build(LinkParams, "link"),
+        effector=config.build(EffectorParams, "effector"),
+        object=config.build(ObjectParams, "object"),
+        world=config.build(WorldParams, "world"),
         arms=arms,
-        placement=build(ObjectPlacement, section(config, f"{where}.object"), f"{where}.object"),
+        placement=config.build(ObjectPlacement, f"{where}.object"),
         servo=load_servo_params(),
     )
 
 
-def _arm(raw: dict[str, Any], where: str) -> ArmParams:
+def _arm(config: ConfigFile, raw: dict[str, Any], where: str) -> ArmParams:
     table = dict(raw)
     table["initial_joint_angles_rad"] = tuple(table.get("initial_joint_angles_rad", ()))
-    return build(ArmParams, table, f"{where}.arm")
+    return config.build(ArmParams, f"{where}.arm", table)
 
 
 # -- state read back ------------------------------------------------------------------------
@@ -244,7 +238,7 @@ class WholeArmPlant:
         for k in range(arm.modules):
             q0 = arm.initial_joint_angles_rad[k]
             if abs(q0) > limit:
-                raise ParameterError(f"arm {arm.name} joint {k}: initial angle beyond the limit")
+                raise ConfigError(f"arm {arm.name} joint {k}: initial angle beyond the limit")
             heading += q0
             moment = link.mass_kg * (link.length_m**2 + link.width_m**2) / 12.0
             body = pymunk.Body(link.mass_kg, moment + gear.reflected_inertia_kg_m2)

@@ -18,12 +18,11 @@ travel: checked at load time.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, fields
-from importlib import resources
 from pathlib import Path
-from typing import Final
+from typing import Any, Final
 
+from canbench.plant.config_file import PLANT_PARAMETERS, ConfigError, ConfigFile
 from canbench.plant.motors import (
     AmplifierParams,
     DcMotorParams,
@@ -37,7 +36,7 @@ from canbench.plant.sensors.potentiometer import PotentiometerParams
 GRIPPER_TOML: Final = "gripper.toml"
 
 
-class GripperConfigError(ValueError):
+class GripperConfigError(ConfigError):
     """The gripper configuration is incomplete or geometrically impossible."""
 
 
@@ -146,42 +145,33 @@ class GripperConfig:
             raise GripperConfigError("solver.lever_length_m must exceed the finger stroke")
 
 
-def _section(tables: dict, *names: str) -> dict:
-    table = tables
-    for name in names:
-        if name not in table:
-            raise GripperConfigError(f"{GRIPPER_TOML}: missing table [{'.'.join(names)}]")
-        table = table[name]
-    return dict(table)
+def _in_radians(config: ConfigFile, dotted: str, stem: str) -> dict[str, Any]:
+    """The table at `dotted` with its `STEM_deg` key given as `STEM_rad`."""
+    table = config.table(dotted)
+    if f"{stem}_deg" not in table:
+        raise config.error(dotted, f"missing keys {stem}_deg")
+    table[f"{stem}_rad"] = math.radians(table.pop(f"{stem}_deg"))
+    return table
 
 
 def load_gripper_config(path: Path | None = None, motors_path: Path | None = None) -> GripperConfig:
     """Load gripper.toml and motors.toml (the shipped files unless paths are given)."""
-    if path is None:
-        text = resources.files("canbench.plant.config").joinpath(GRIPPER_TOML).read_text()
-    else:
-        text = Path(path).read_text()
-    tables = tomllib.loads(text)
-    geometry = _section(tables, "geometry")
-    geometry["pot_angle_at_full_open_rad"] = math.radians(
-        geometry.pop("pot_angle_at_full_open_deg")
-    )
+    config = ConfigFile.read(PLANT_PARAMETERS, GRIPPER_TOML, path, GripperConfigError)
+    geometry = _in_radians(config, "geometry", "pot_angle_at_full_open")
+    pot = _in_radians(config, "potentiometer", "electrical_travel")
+    parts = {
+        "geometry": config.build(GripperGeometry, "geometry", geometry),
+        "contact": config.build(ContactParams, "contact"),
+        "solver": config.build(SolverParams, "solver"),
+        "squeeze_motor": load_motor_params("squeeze", motors_path),
+        "roller_motor": load_motor_params("roller", motors_path),
+        "potentiometer": config.build(PotentiometerParams, "potentiometer", pot),
+        "encoder": config.build(EncoderParams, "encoder"),
+        "squeeze_current_sensor": config.build(CurrentSensorParams, "current_sensor.squeeze"),
+        "roller_current_sensor": config.build(CurrentSensorParams, "current_sensor.roller"),
+        "amplifier": load_amplifier_params(motors_path),
+    }
     try:
-        return GripperConfig(
-            geometry=GripperGeometry(**geometry),
-            contact=ContactParams(**_section(tables, "contact")),
-            solver=SolverParams(**_section(tables, "solver")),
-            squeeze_motor=load_motor_params("squeeze", motors_path),
-            roller_motor=load_motor_params("roller", motors_path),
-            potentiometer=PotentiometerParams.from_table(_section(tables, "potentiometer")),
-            encoder=EncoderParams.from_table(_section(tables, "encoder")),
-            squeeze_current_sensor=CurrentSensorParams.from_table(
-                _section(tables, "current_sensor", "squeeze")
-            ),
-            roller_current_sensor=CurrentSensorParams.from_table(
-                _section(tables, "current_sensor", "roller")
-            ),
-            amplifier=load_amplifier_params(motors_path),
-        )
-    except TypeError as exc:
-        raise GripperConfigError(f"{GRIPPER_TOML}: {exc}") from None
+        return GripperConfig(**parts)
+    except GripperConfigError as error:
+        raise GripperConfigError(f"{config.source}: {error}") from None

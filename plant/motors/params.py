@@ -3,16 +3,16 @@
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, fields
-from importlib import resources
 from pathlib import Path
 from typing import Final
+
+from canbench.plant.config_file import PLANT_PARAMETERS, ConfigError, ConfigFile
 
 MOTORS_TOML: Final = "motors.toml"
 
 
-class MotorConfigError(ValueError):
+class MotorConfigError(ConfigError):
     """A motor parameter set is missing, unknown or physically impossible."""
 
 
@@ -59,19 +59,12 @@ class DcMotorParams:
 
 def load_motor_params(name: str, path: Path | None = None) -> DcMotorParams:
     """Load the table `[name]` of motors.toml (the shipped file unless `path` is given)."""
-    if path is None:
-        text = resources.files("canbench.plant.config").joinpath(MOTORS_TOML).read_text()
-    else:
-        text = Path(path).read_text()
-    tables = tomllib.loads(text)
-    if name not in tables:
-        raise MotorConfigError(f"no motor {name!r} in {MOTORS_TOML}; have {sorted(tables)}")
-    table = dict(tables[name])
+    config = ConfigFile.read(PLANT_PARAMETERS, MOTORS_TOML, path, MotorConfigError)
+    if not config.has(name):
+        raise config.error(name, f"no such motor; have {sorted(config.tables)}")
+    table = config.table(name)
     table.pop("model", None)
-    try:
-        return DcMotorParams(name=name, **table)
-    except TypeError as exc:
-        raise MotorConfigError(f"motor {name!r}: {exc}") from None
+    return config.build(DcMotorParams, name, table, name=name)
 
 
 @dataclass(frozen=True)
@@ -94,14 +87,5 @@ class AmplifierParams:
 
 def load_amplifier_params(path: Path | None = None) -> AmplifierParams:
     """The table [amplifier] of motors.toml (the shipped file unless `path` is given)."""
-    if path is None:
-        text = resources.files("canbench.plant.config").joinpath(MOTORS_TOML).read_text()
-    else:
-        text = Path(path).read_text()
-    table = tomllib.loads(text).get("amplifier")
-    if table is None:
-        raise MotorConfigError(f"{MOTORS_TOML}: missing table [amplifier]")
-    try:
-        return AmplifierParams(**table)
-    except TypeError as exc:
-        raise MotorConfigError(f"amplifier: {exc}") from None
+    config = ConfigFile.read(PLANT_PARAMETERS, MOTORS_TOML, path, MotorConfigError)
+    return config.build(AmplifierParams, "amplifier")

@@ -37,10 +37,6 @@ class CurrentSensorParams:
         if self.supply_v <= 0.0 or self.gain_v_per_a == 0.0 or self.noise_sigma_v < 0.0:
             raise ValueError("current sensor needs supply_v > 0, gain != 0, noise_sigma_v >= 0")
 
-    @classmethod
-    def from_table(cls, table: dict) -> CurrentSensorParams:
-        return cls(**table)
-
     def current_from_voltage_a(self, volts: float) -> float:
         """Inverse of the ideal transfer (what a calibrated firmware computes)."""
         return (volts - self.offset_v) / self.gain_v_per_a

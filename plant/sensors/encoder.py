@@ -44,10 +44,6 @@ class EncoderParams:
         if not isinstance(self.lines_per_rev, int) or self.lines_per_rev <= 0:
             raise ValueError("encoder lines_per_rev must be a positive integer")
 
-    @classmethod
-    def from_table(cls, table: dict) -> EncoderParams:
-        return cls(**table)
-
     @property
     def edges_per_rev(self) -> int:
         return 4 * self.lines_per_rev

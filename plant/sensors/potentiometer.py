@@ -49,12 +49,6 @@ class PotentiometerParams:
         if self.supply_v <= 0.0 or self.noise_sigma_v < 0.0:
             raise ValueError("potentiometer needs supply_v > 0 and noise_sigma_v >= 0")
 
-    @classmethod
-    def from_table(cls, table: dict) -> PotentiometerParams:
-        table = dict(table)
-        travel_deg = table.pop("electrical_travel_deg")
-        return cls(electrical_travel_rad=math.radians(travel_deg), **table)
-
     @property
     def track_start_rad(self) -> float:
         return 0.5 * (TWO_PI - self.electrical_travel_rad)

@@ -21,14 +21,13 @@ Position commands only, sent to every module at `command_rate_hz`; no object pos
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
-from importlib import resources
 from statistics import NormalDist
 from typing import Any
 
 from canbench.busdrivers.interface import CanbenchBus
 from canbench.plant.ckbot.whole_arm import WholeArmParams
+from canbench.plant.config_file import ConfigFile
 from canbench.plant.world import World
 from canbench.tools.ckbot_cluster import OD_STATUS_PERIOD, Cluster
 from canbench.tools.scenario import ScenarioError
@@ -69,10 +68,10 @@ class Motion:
 
 
 def load_planner_params() -> tuple[PlannerParams, dict[str, Any]]:
-    config = tomllib.loads(
-        resources.files("canbench.tools.benches").joinpath("whole_arm.toml").read_text()
-    )
-    return PlannerParams(**config["planner"]), config.get("layouts", {})
+    """The host's parameters, and the layouts' hand-written waypoints, from whole_arm.toml."""
+    config = ConfigFile.read("canbench.tools.benches", "whole_arm.toml")
+    layouts = config.table("layouts") if config.has("layouts") else {}
+    return config.build(PlannerParams, "planner"), layouts
 
 
 def waypoint_motions(layout: str, start_deg: tuple[float, ...]) -> tuple[Motion, ...]:

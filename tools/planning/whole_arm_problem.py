@@ -7,15 +7,13 @@ config.toml), the planner's own settings from whole_arm_planner.toml beside this
 
 from __future__ import annotations
 
-import tomllib
-from importlib import resources
 from typing import Any
 
 import numpy as np
 
 from canbench.firmware.ckbot.config import load_firmware_params
-from canbench.plant.ckbot.params import ParameterError
 from canbench.plant.ckbot.whole_arm import WholeArmParams, load_whole_arm_params
+from canbench.plant.config_file import ConfigError, ConfigFile
 from canbench.tools.planning.convex_polygon import (
     Polygon,
     named_object,
@@ -35,15 +33,18 @@ from canbench.tools.planning.whole_arm_plan import (
 
 def load_settings() -> tuple[PlannerSettings, int]:
     """The planner's settings and the random object's draw budget."""
-    text = resources.files("canbench.tools.planning").joinpath("whole_arm_planner.toml")
-    config = tomllib.loads(text.read_text())
+    config = ConfigFile.read("canbench.tools.planning", "whole_arm_planner.toml")
     servo = load_firmware_params().servo
-    settings = PlannerSettings(
+    settings = config.build(
+        PlannerSettings,
+        "planner",
         kp_nm_per_rad=servo.kp_nm_per_rad,
         torque_limit_nm=servo.torque_limit_nm,
-        **config["planner"],
     )
-    return settings, int(config["random_object"]["draws"])
+    draws = config.table("random_object").get("draws")
+    if not isinstance(draws, int) or draws < 1:
+        raise config.error("random_object", f"draws must be a whole number >= 1, got {draws!r}")
+    return settings, draws
 
 
 def effector_of(params: WholeArmParams) -> CircularEffector:
@@ -101,7 +102,7 @@ def build_problem(
 def layout_params(layout: str) -> WholeArmParams:
     try:
         return load_whole_arm_params(layout)
-    except ParameterError as exc:
+    except ConfigError as exc:
         raise PlanningFailure(f"layout {layout!r}: {exc}") from None
 
 
