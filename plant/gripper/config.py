@@ -159,7 +159,7 @@ def load_gripper_config(path: Path | None = None, motors_path: Path | None = Non
     config = ConfigFile.read(PLANT_PARAMETERS, GRIPPER_TOML, path, GripperConfigError)
     geometry = _in_radians(config, "geometry", "pot_angle_at_full_open")
     pot = _in_radians(config, "potentiometer", "electrical_travel")
-    parts = {
+    parts: dict[str, Any] = {
         "geometry": config.build(GripperGeometry, "geometry", geometry),
         "contact": config.build(ContactParams, "contact"),
         "solver": config.build(SolverParams, "solver"),
