@@ -126,8 +126,9 @@ def dataclasses_built_per_event(sources: Sources) -> list[str]:
 
 
 def round_calls(sources: Sources) -> list[str]:
-    """No `round()` but once per object or module: compiled, it is a call through the builtins
-    module (about 700 instructions); `round_half_even` gives the same int inline."""
+    """No `round(x)` but once per object or module: compiled, it is a call through the builtins
+    module (about 700 instructions); `round_half_even` gives the same int inline. `round(x, n)`
+    (a float to n digits, for a report) has no inline counterpart and is left alone."""
     return sorted(
         {
             f"{path}: round in {scope}"
@@ -136,6 +137,7 @@ def round_calls(sources: Sources) -> list[str]:
             if isinstance(node, ast.Call)
             and isinstance(node.func, ast.Name)
             and node.func.id == "round"
+            and len(node.args) == 1
             and scope not in ONCE
         }
     )
@@ -251,18 +253,6 @@ KNOWN = {
         "plant/gripper/plant.py: GripperTruth in truth",
         "plant/motors/dc_motor.py: _Discretisation in _discretise",
     },
-    "round_calls": {
-        "firmware/ckbot/edge_steering.py: round in mocap_payload",
-        "firmware/ckbot/edge_steering.py: round in step",
-        "firmware/ckbot/module_app.py: round in _clamp_i16",
-        "firmware/ckbot/module_app.py: round in _torque_limit_mnm",
-        "firmware/drive/app.py: round in _setup_dictionary",
-        "firmware/runtime/hal/pwm.py: round in write_volts",
-        "firmware/runtime/task.py: round in _update_cost",
-        "firmware/supervisor/config.py: round in decision_every_cycles",
-        "plant/can/stats.py: round in as_dict",
-        "plant/kernel.py: round in seconds_to_ns",
-    },
 }
 
 
@@ -300,7 +290,10 @@ EXAMPLES = {
     round_calls: (
         broken("SCALE: Final = round(2.5)\n\ndef code(v):\n    return round(v * 4095)\n"),
         ["example.py: round in code"],
-        broken("SCALE: Final = round(2.5)\n\ndef code(v):\n    return round_half_even(v * 4095)\n"),
+        broken(
+            "SCALE: Final = round(2.5)\n\ndef code(v):\n    return round_half_even(v * 4095)\n"
+            "\ndef report(v):\n    return round(v, 3)\n"
+        ),
     ),
     declared_slots: (
         broken(

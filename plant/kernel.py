@@ -29,6 +29,8 @@ from typing import Final
 
 import numpy as np
 
+from canbench.plant.rounding import round_half_even
+
 NS_PER_S: Final = 1_000_000_000
 
 #: Event priorities at the same instant: the wire settles frames before timers fire, so a frame
@@ -40,7 +42,7 @@ PRIORITY_PLANT: Final = 20
 
 def seconds_to_ns(seconds: float) -> int:
     """Convert seconds to integer nanoseconds, rounding to the nearest nanosecond."""
-    return round(seconds * NS_PER_S)
+    return round_half_even(seconds * NS_PER_S)
 
 
 class KernelError(ValueError):
@@ -322,7 +324,7 @@ class PeriodicTask(_Event):
         self.drift_ppm = drift_ppm
         self.jitter_s = jitter_s
         self.ticks = 0
-        self._period_ns = round(period_s * NS_PER_S / (1.0 + drift_ppm * 1e-6))
+        self._period_ns = round_half_even(period_s * NS_PER_S / (1.0 + drift_ppm * 1e-6))
         if self._period_ns <= 0:
             raise KernelError(f"task {name!r}: period {period_s} s is below 1 ns")
         self._jitter_ns = seconds_to_ns(jitter_s)

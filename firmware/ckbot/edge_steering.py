@@ -28,6 +28,7 @@ from canbench.firmware.ckbot.config import EdgeSteeringParams, load_firmware_par
 from canbench.firmware.ckbot.protocol import COMMAND_BASE, check_node_id, position_command
 from canbench.firmware.runtime.hal.can import Frame, data_frame
 from canbench.firmware.runtime.mcu import Mcu
+from canbench.firmware.runtime.rounding import round_half_even
 
 MOCAP_ID: Final = 0x050
 STEERING_STATE_ID: Final = 0x051
@@ -43,7 +44,9 @@ INT16_MAX: Final = 0x7FFF
 
 
 def mocap_payload(h_m: float, sequence: int, tracked: bool = True) -> bytes:
-    return MOCAP.pack(round(h_m * UM_PER_M), sequence & 0xFF, MOCAP_TRACKED if tracked else 0)
+    return MOCAP.pack(
+        round_half_even(h_m * UM_PER_M), sequence & 0xFF, MOCAP_TRACKED if tracked else 0
+    )
 
 
 class EdgeSteeringApp:
@@ -87,8 +90,8 @@ class EdgeSteeringApp:
         flags = (STATE_STEERING_ON if self.steering_on else 0) | (STATE_FRESH if fresh else 0)
         if abs(self.u_rad) >= self.limit_rad - 1e-9:
             flags |= STATE_AT_LIMIT
-        error_10um = max(-INT16_MAX, min(INT16_MAX, round(error_m * TEN_UM_PER_M)))
-        u_cdeg = round(math.degrees(self.u_rad) * 100.0)
+        error_10um = max(-INT16_MAX, min(INT16_MAX, round_half_even(error_m * TEN_UM_PER_M)))
+        u_cdeg = round_half_even(math.degrees(self.u_rad) * 100.0)
         self._send(STEERING_STATE_ID, STEERING_STATE.pack(u_cdeg, error_10um, flags))
 
     def _receive(self) -> None:

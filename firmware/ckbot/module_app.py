@@ -88,7 +88,7 @@ def eds_path() -> Path:
 
 
 def _clamp_i16(value: float) -> int:
-    return max(-INT16_MAX, min(INT16_MAX, round(value)))
+    return max(-INT16_MAX, min(INT16_MAX, round_half_even(value)))
 
 
 def _device_state(why: str) -> SdoAbort:
@@ -387,7 +387,7 @@ class CkbotModuleApp:
         return self.position if self.kind is ModuleType.SERVO else self.speed
 
     def _torque_limit_mnm(self) -> Value:
-        return round(self._loop().torque_limit_nm * 1000.0)
+        return round_half_even(self._loop().torque_limit_nm * 1000.0)
 
     def _set_torque_limit(self, value: int | float) -> None:
         if int(value) > round_half_even(self.torque_limit_max_nm * 1000.0):

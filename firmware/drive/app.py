@@ -214,8 +214,8 @@ class DriveApp:
     def _setup_dictionary(self) -> None:
         od, c = self.device.od, self.config
         od.set(IDENTITY, SUB_SERIAL, c.serial_number)
-        od.set(RATED_CURRENT, 0, round(c.rated_current_a * MILLI))
-        od.set(RATED_TORQUE, 0, round(c.rated_torque_nm * MILLI))
+        od.set(RATED_CURRENT, 0, round_half_even(c.rated_current_a * MILLI))
+        od.set(RATED_TORQUE, 0, round_half_even(c.rated_torque_nm * MILLI))
         od.set_hook(CONTROLWORD, 0, lambda v: self.cia402.on_controlword(int(v)))
         od.set_hook(MODES_OF_OPERATION, 0, self._write_mode)
         od.set_hook(TARGET_TORQUE, 0, self._write_target)

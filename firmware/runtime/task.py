@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from canbench.firmware.runtime.rounding import round_half_even
 from canbench.plant.kernel import NS_PER_S, Kernel, PeriodicTask
 
 
@@ -73,7 +74,7 @@ class FirmwareTask(PeriodicTask):
     def _update_cost(self) -> None:
         """The per-activation figures, computed when the cost changes rather than every tick."""
         cost_s = self._cost_s + self._extra_cost_s
-        self._cost_ns = round(cost_s * NS_PER_S)
+        self._cost_ns = round_half_even(cost_s * NS_PER_S)
         self._overruns_budget = cost_s > self.budget_s
 
     def _tick(self) -> None:

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any, Final
 
 from canbench.firmware.runtime.config_file import ConfigError, ConfigFile
+from canbench.firmware.runtime.rounding import round_half_even
 
 CONFIG_TOML: Final = "config.toml"
 
@@ -145,7 +146,7 @@ class SupervisorConfig:
 
     @property
     def decision_every_cycles(self) -> int:
-        return max(1, round(self.grasp.decision_period_s / self.bus.sync_period_s))
+        return max(1, round_half_even(self.grasp.decision_period_s / self.bus.sync_period_s))
 
     def with_changes(self, **sections: dict[str, Any]) -> SupervisorConfig:
         """A copy with some values of some sections changed: `with_changes(grasp={...})`."""

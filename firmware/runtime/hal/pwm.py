@@ -57,7 +57,7 @@ class DacOutput:
     def write_volts(self, volts: float) -> None:
         span = self.vmax_v - self.vmin_v
         fraction = min(max((volts - self.vmin_v) / span, 0.0), 1.0)
-        self.code = round(fraction * self.full_scale)
+        self.code = round_half_even(fraction * self.full_scale)
         self.sink(self.vmin_v + self.code * span / self.full_scale)
 
     def reset(self) -> None:
