@@ -4,9 +4,9 @@ the files setup.py hands to mypyc. Each rule is a function of parsed sources ret
 offences, and each is shown catching a deliberately broken example below, so that a rule that
 finds nothing in the tree has been seen to find something.
 
-Two rules have findings in the tree that predate them: dataclasses built and `round()` called
-outside constructors. They are listed in `KNOWN`, so that a new offence fails at once and a
-fixed one must leave the list (the test fails on a stale entry too).
+Two parameter sets are built outside a constructor (each with its reason in `KNOWN`), so that
+a new offence fails at once and a fixed one must leave the list (the test fails on a stale entry
+too).
 """
 
 from __future__ import annotations
@@ -202,56 +202,15 @@ RULES = [
     third_party_bases,
 ]
 
-#: offences in the tree when the rules came: left for the modules' owners to change (the branch
-#: that added the rules edited compiled modules only for the marker and Final). Not judged one
-#: by one: some run per event (a plant step, a control step, a frame), some once per bench.
+#: offences the rules allow, each with its reason: parameter sets, built while a node boots and
+#: copied with `dataclasses.replace`, which needs a dataclass. A new offence fails at once, and
+#: a fixed one must leave the list.
 KNOWN = {
     "dataclasses_built_per_event": {
-        "firmware/canopen/heartbeat.py: _Watch in configure",
+        # the object dictionary's entries, parsed from the EDS at boot and shifted by node id
         "firmware/canopen/object_dictionary.py: Entry in _entry",
-        "firmware/ckbot/control.py: DriveDemand in control",
-        "firmware/drive/node.py: Hal in build_drive",
-        "firmware/runtime/mcu.py: ResetRecord in brown_out",
-        "firmware/runtime/mcu.py: ResetRecord in hold_in_reset",
-        "firmware/runtime/mcu.py: ResetRecord in reset",
-        "firmware/supervisor/canopen_master.py: MasterEvent in _on_emcy",
-        "firmware/supervisor/canopen_master.py: MasterEvent in _on_heartbeat",
-        "firmware/supervisor/canopen_master.py: MasterEvent in _sdo_failed",
-        "firmware/supervisor/canopen_master.py: MasterEvent in poll",
-        "firmware/supervisor/canopen_master.py: SdoRequest in _sdo",
+        # a supervisor parameter set with some values changed, once per bench or test
         "firmware/supervisor/config.py: SupervisorConfig in with_changes",
-        "firmware/supervisor/grasp.py: Torques in _apply",
-        "firmware/supervisor/grasp.py: Torques in _approach",
-        "firmware/supervisor/grasp.py: Torques in _classify",
-        "firmware/supervisor/grasp.py: Torques in _fail",
-        "firmware/supervisor/grasp.py: Torques in _start_proof",
-        "firmware/supervisor/grasp.py: Torques in command",
-        "firmware/supervisor/grasp.py: Torques in release",
-        "firmware/supervisor/grasp.py: Torques in start_grasp",
-        "firmware/supervisor/grasp.py: Torques in _watch_firm",
-        "plant/can/bitstream.py: FrameBits in _frame_bits_value",
-        "plant/can/controller.py: AcceptanceFilter in acceptance_filters",
-        "plant/can/faults.py: Verdict in judge",
-        "plant/can/stats.py: LatencyStats in on_event",
-        "plant/ckbot/edge_roll.py: EdgeRollState in step",
-        "plant/ckbot/edge_roll.py: Leg in rectangle_legs",
-        "plant/ckbot/gearmotor.py: ShaftStep in _implicit_step",
-        "plant/ckbot/gearmotor.py: TorqueLine in limited_line",
-        "plant/ckbot/gearmotor.py: TorqueLine in step_shaft_speed",
-        "plant/ckbot/gearmotor.py: TorqueLine in torque_line",
-        "plant/ckbot/servo_module.py: DriveCommand in go_slack",
-        "plant/ckbot/servo_module.py: DriveCommand in set_drive",
-        "plant/ckbot/servo_module.py: ServoState in follow_joint",
-        "plant/ckbot/servo_module.py: ServoState in step",
-        "plant/ckbot/wheel_module.py: DriveCommand in set_drive",
-        "plant/ckbot/wheel_module.py: WheelState in step",
-        "plant/ckbot/whole_arm.py: JointReading in _read_state",
-        "plant/ckbot/whole_arm.py: WholeArmState in _read_state",
-        "plant/ckbot/whole_arm.py: _Joint in _add_joint",
-        "plant/gripper/mechanics.py: ContactFlags in contact_flags",
-        "plant/gripper/mechanics.py: _RollerPair in _add_rollers",
-        "plant/gripper/plant.py: GripperTruth in truth",
-        "plant/motors/dc_motor.py: _Discretisation in _discretise",
     },
 }
 

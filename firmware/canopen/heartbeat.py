@@ -13,7 +13,6 @@ the next heartbeat from that node re-arms the watch.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Final
 
 HEARTBEAT_LENGTH: Final = 1
@@ -49,13 +48,20 @@ class HeartbeatProducer:
                 self._next_s = now_s + self.period_s
 
 
-@dataclass
 class _Watch:
-    node_id: int
-    timeout_s: float
-    last_s: float | None = None  # None: not heard yet (not monitored)
-    lost: bool = False
-    last_state: int | None = None
+    def __init__(
+        self,
+        node_id: int,
+        timeout_s: float,
+        last_s: float | None = None,
+        lost: bool = False,
+        last_state: int | None = None,
+    ) -> None:
+        self.node_id = node_id
+        self.timeout_s = timeout_s
+        self.last_s = last_s  # None: not heard yet (not monitored)
+        self.lost = lost
+        self.last_state = last_state
 
 
 class HeartbeatConsumer:

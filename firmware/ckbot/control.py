@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
 from typing import Final
 
 from canbench.firmware.ckbot.config import ServoParams, WheelParams
@@ -89,11 +88,11 @@ class TorqueSense:
         return self.torque_nm
 
 
-@dataclass
 class DriveDemand:
-    duty: float
-    enabled: bool
-    torque_limited: bool = False
+    def __init__(self, duty: float, enabled: bool, torque_limited: bool = False) -> None:
+        self.duty = duty
+        self.enabled = enabled
+        self.torque_limited = torque_limited
 
 
 SLACK: Final = DriveDemand(0.0, False)

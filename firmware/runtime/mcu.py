@@ -11,7 +11,6 @@ RAM does not survive a reset, and nothing in the simulation pretends it does.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from canbench.firmware.runtime.hal.adc import AdcChannel
@@ -34,16 +33,24 @@ class FirmwareApp(Protocol):
 AppFactory = Callable[["Mcu"], FirmwareApp]
 
 
-@dataclass
 class Hal:
     """The peripherals of one MCU, by the names the firmware uses for them."""
 
-    adc: dict[str, AdcChannel] = field(default_factory=dict)
-    qdec: dict[str, QuadratureDecoder] = field(default_factory=dict)
-    pwm: dict[str, PwmOutput] = field(default_factory=dict)
-    dac: dict[str, DacOutput] = field(default_factory=dict)
-    gpio: dict[str, GpioPin] = field(default_factory=dict)
-    can: dict[str, CanPeripheral] = field(default_factory=dict)
+    def __init__(
+        self,
+        adc: dict[str, AdcChannel] | None = None,
+        qdec: dict[str, QuadratureDecoder] | None = None,
+        pwm: dict[str, PwmOutput] | None = None,
+        dac: dict[str, DacOutput] | None = None,
+        gpio: dict[str, GpioPin] | None = None,
+        can: dict[str, CanPeripheral] | None = None,
+    ) -> None:
+        self.adc = adc if adc is not None else {}
+        self.qdec = qdec if qdec is not None else {}
+        self.pwm = pwm if pwm is not None else {}
+        self.dac = dac if dac is not None else {}
+        self.gpio = gpio if gpio is not None else {}
+        self.can = can if can is not None else {}
 
     def outputs_and_state(self) -> list[Any]:
         return [
@@ -55,10 +62,10 @@ class Hal:
         ]
 
 
-@dataclass(frozen=True)
 class ResetRecord:
-    time_s: float
-    reason: str
+    def __init__(self, time_s: float, reason: str) -> None:
+        self.time_s = time_s
+        self.reason = reason
 
 
 class Mcu:

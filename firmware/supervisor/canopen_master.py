@@ -155,16 +155,26 @@ class DrivePhase(Enum):
     FAILED = "configuration failed"
 
 
-@dataclass
 class SdoRequest:
-    index: int
-    subindex: int
-    value: int | None  # None: upload
-    size: int
-    signed: bool
-    on_done: Callable[[int | None], None]  # value read (upload) or None (download)
-    attempts: int = 0
-    sent_s: float = 0.0
+    def __init__(
+        self,
+        index: int,
+        subindex: int,
+        value: int | None,
+        size: int,
+        signed: bool,
+        on_done: Callable[[int | None], None],
+        attempts: int = 0,
+        sent_s: float = 0.0,
+    ) -> None:
+        self.index = index
+        self.subindex = subindex
+        self.value = value  # None: upload
+        self.size = size
+        self.signed = signed
+        self.on_done = on_done  # value read (upload) or None (download)
+        self.attempts = attempts
+        self.sent_s = sent_s
 
 
 @dataclass
@@ -202,11 +212,11 @@ class DriveProxy:
         return self.cia402 is Cia402State.OPERATION_ENABLED
 
 
-@dataclass(frozen=True)
 class MasterEvent:
-    kind: str  # "lost", "reset", "emcy", "config_failed"
-    node_id: int
-    detail: int = 0
+    def __init__(self, kind: str, node_id: int, detail: int = 0) -> None:
+        self.kind = kind  # "lost", "reset", "emcy", "config_failed"
+        self.node_id = node_id
+        self.detail = detail
 
 
 class CanopenMaster:

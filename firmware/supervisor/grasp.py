@@ -38,7 +38,6 @@ Phases:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from enum import Enum, IntEnum
 from typing import Final
 
@@ -94,11 +93,13 @@ class Side(Enum):
     RIGHT = "right"
 
 
-@dataclass(frozen=True)
 class Torques:
-    squeeze_nm: float = 0.0
-    left_nm: float = 0.0
-    right_nm: float = 0.0
+    def __init__(
+        self, squeeze_nm: float = 0.0, left_nm: float = 0.0, right_nm: float = 0.0
+    ) -> None:
+        self.squeeze_nm = squeeze_nm
+        self.left_nm = left_nm
+        self.right_nm = right_nm
 
 
 ZERO: Final = Torques()

@@ -35,7 +35,6 @@ Modelling choices:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from functools import lru_cache
 from typing import Final
 
@@ -100,15 +99,24 @@ class FrameError(ValueError):
     """A frame that cannot exist on a CAN bus (bad id, length, DLC or flag combination)."""
 
 
-@dataclass(frozen=True)
 class FrameBits:
     """Bits one frame occupies on the wire, SOF through the 3-bit intermission."""
 
-    arbitration_bits: int  # at the nominal bitrate, stuff bits and intermission included
-    data_phase_bits: int  # at the data bitrate (CAN FD with BRS only, else 0)
-    stuff_bits: int  # dynamic stuff bits
-    total_bits: int  # arbitration_bits + data_phase_bits
-    fixed_stuff_bits: int = 0  # CAN FD CRC-field fixed stuff bits (included in the totals)
+    def __init__(
+        self,
+        arbitration_bits: int,
+        data_phase_bits: int,
+        stuff_bits: int,
+        total_bits: int,
+        fixed_stuff_bits: int = 0,
+    ) -> None:
+        # at the nominal bitrate, stuff bits and intermission included
+        self.arbitration_bits = arbitration_bits
+        self.data_phase_bits = data_phase_bits  # at the data bitrate (CAN FD with BRS only, else 0)
+        self.stuff_bits = stuff_bits  # dynamic stuff bits
+        self.total_bits = total_bits  # arbitration_bits + data_phase_bits
+        # CAN FD CRC-field fixed stuff bits (included in the totals)
+        self.fixed_stuff_bits = fixed_stuff_bits
 
     def duration_ns(self, bitrate_bps: int, data_bitrate_bps: int | None = None) -> int:
         """Time on the wire in integer ns, rounded up, including the intermission.

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from typing import TYPE_CHECKING, Final
 
 import can
@@ -52,11 +51,11 @@ class TxRequest:
         self.not_before_ns = -1
 
 
-@dataclass(frozen=True)
 class AcceptanceFilter:
-    can_id: int
-    can_mask: int
-    extended: bool | None = None
+    def __init__(self, can_id: int, can_mask: int, extended: bool | None = None) -> None:
+        self.can_id = can_id
+        self.can_mask = can_mask
+        self.extended = extended
 
     def matches(self, arbitration_id: int, is_extended: bool) -> bool:
         if self.extended is not None and self.extended != is_extended:

@@ -75,17 +75,20 @@ class FrameFault:
             raise ValueError("max_count must be at least 1")
 
 
-@dataclass(frozen=True)
 class Verdict:
     """What the fault rules decided for one transmission attempt."""
 
     #: the error flag of a disturbance seen by every node would start here: the bit after
     #: the inverted one
-    corrupt_at_bit: int | None = None
-    #: who sees the inverted bit: None every node, else the receivers named
-    seen_by: frozenset[str] | None = None
-    #: None: nobody loses the frame; an empty set: every receiver does; else those named
-    drop_for: frozenset[str] | None = None
+    def __init__(
+        self,
+        corrupt_at_bit: int | None = None,
+        seen_by: frozenset[str] | None = None,
+        drop_for: frozenset[str] | None = None,
+    ) -> None:
+        self.corrupt_at_bit = corrupt_at_bit
+        self.seen_by = seen_by
+        self.drop_for = drop_for
 
 
 _CLEAN: Final = Verdict()

@@ -18,12 +18,12 @@ from canbench.plant.can.wire import CanWire, WireEvent, WireEventKind
 from canbench.plant.kernel import NS_PER_S
 
 
-@dataclass
 class LatencyStats:
-    count: int = 0
-    total_ns: int = 0
-    min_ns: int = 0
-    max_ns: int = 0
+    def __init__(self, count: int = 0, total_ns: int = 0, min_ns: int = 0, max_ns: int = 0) -> None:
+        self.count = count
+        self.total_ns = total_ns
+        self.min_ns = min_ns
+        self.max_ns = max_ns
 
     def add(self, latency_ns: int) -> None:
         if self.count == 0 or latency_ns < self.min_ns:

@@ -208,26 +208,44 @@ LOST_INSECURE: Final = "the grasp is not in the secure set"
 LOST_NO_ROLL: Final = "phi outside the rolling window for this direction"
 
 
-@dataclass(frozen=True)
 class EdgeRollState:
     """Plant truth; `h_m` reaches firmware only through `measured_h_m()` (motion capture)."""
 
-    time_s: float
-    x_m: float
-    y_m: float
-    heading_rad: float  # base heading, counter-clockwise from +x, unwrapped
-    distance_m: float  # path length travelled by the base centre
-    speed_m_s: float
-    arm_angle_rad: float
-    misalignment_rad: float  # delta: object heading minus effector heading
-    gamma_rad: float  # object heading minus base heading
-    h_m: float
-    theta_rad: float
-    phi_rad: float
-    object_held: bool
-    lost_at_s: float | None
-    lost_at_distance_m: float | None
-    lost_reason: str | None
+    def __init__(
+        self,
+        time_s: float,
+        x_m: float,
+        y_m: float,
+        heading_rad: float,
+        distance_m: float,
+        speed_m_s: float,
+        arm_angle_rad: float,
+        misalignment_rad: float,
+        gamma_rad: float,
+        h_m: float,
+        theta_rad: float,
+        phi_rad: float,
+        object_held: bool,
+        lost_at_s: float | None,
+        lost_at_distance_m: float | None,
+        lost_reason: str | None,
+    ) -> None:
+        self.time_s = time_s
+        self.x_m = x_m
+        self.y_m = y_m
+        self.heading_rad = heading_rad  # base heading, counter-clockwise from +x, unwrapped
+        self.distance_m = distance_m  # path length travelled by the base centre
+        self.speed_m_s = speed_m_s
+        self.arm_angle_rad = arm_angle_rad
+        self.misalignment_rad = misalignment_rad  # delta: object heading minus effector heading
+        self.gamma_rad = gamma_rad  # object heading minus base heading
+        self.h_m = h_m
+        self.theta_rad = theta_rad
+        self.phi_rad = phi_rad
+        self.object_held = object_held
+        self.lost_at_s = lost_at_s
+        self.lost_at_distance_m = lost_at_distance_m
+        self.lost_reason = lost_reason
 
     @property
     def object_heading_rad(self) -> float:
@@ -381,12 +399,12 @@ def _integrate_arc(
 
 
 # -- the square of fig. 12 ----------------------------------------------------------------------
-@dataclass(frozen=True)
 class Leg:
     """One piece of the path: a straight (yaw_change_rad = 0) or an arc of length_m."""
 
-    length_m: float
-    yaw_change_rad: float
+    def __init__(self, length_m: float, yaw_change_rad: float) -> None:
+        self.length_m = length_m
+        self.yaw_change_rad = yaw_change_rad
 
     def wheel_speeds(self, base: BaseParams, speed_m_s: float) -> tuple[float, float]:
         """(left, right) wheel speeds in rad/s to drive this leg at speed_m_s."""

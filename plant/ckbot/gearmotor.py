@@ -94,24 +94,22 @@ class GearmotorParams:
         return output_torque_nm / self.output_torque_per_amp_nm_a
 
 
-@dataclass(frozen=True)
 class DriveCommand:
     """What the module's MCU writes to its H-bridge: PWM duty and the enable line."""
 
-    duty: float = 0.0
-    enabled: bool = False
-
-    def __post_init__(self) -> None:
+    def __init__(self, duty: float = 0.0, enabled: bool = False) -> None:
+        self.duty = duty
+        self.enabled = enabled
         if not (math.isfinite(self.duty) and -1.0 <= self.duty <= 1.0):
             raise DriveCommandError(f"PWM duty must be within [-1, 1], got {self.duty}")
 
 
-@dataclass(frozen=True)
 class TorqueLine:
     """The motor's output torque as an affine function of output speed: tau = a - c * omega."""
 
-    offset_nm: float
-    damping_nm_s_rad: float
+    def __init__(self, offset_nm: float, damping_nm_s_rad: float) -> None:
+        self.offset_nm = offset_nm
+        self.damping_nm_s_rad = damping_nm_s_rad
 
     def torque_nm(self, speed_rad_s: float) -> float:
         return self.offset_nm - self.damping_nm_s_rad * speed_rad_s
@@ -133,10 +131,10 @@ def limited_line(params: GearmotorParams, line: TorqueLine, speed_rad_s: float) 
     return TorqueLine(math.copysign(params.torque_limit_nm, torque_nm), 0.0)
 
 
-@dataclass(frozen=True)
 class ShaftStep:
-    speed_rad_s: float
-    motor_torque_nm: float
+    def __init__(self, speed_rad_s: float, motor_torque_nm: float) -> None:
+        self.speed_rad_s = speed_rad_s
+        self.motor_torque_nm = motor_torque_nm
 
 
 def step_shaft_speed(

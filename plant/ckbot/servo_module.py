@@ -66,15 +66,23 @@ def load_servo_params(path: Path | None = None) -> ServoModuleParams:
     )
 
 
-@dataclass(frozen=True)
 class ServoState:
     """Plant truth (for benches, logs and tests, not for firmware)."""
 
-    angle_rad: float = 0.0
-    speed_rad_s: float = 0.0
-    motor_torque_nm: float = 0.0  # delivered by the motor at the output, current-limited
-    current_a: float = 0.0
-    at_stop: bool = False  # resting against a hard stop
+    def __init__(
+        self,
+        angle_rad: float = 0.0,
+        speed_rad_s: float = 0.0,
+        motor_torque_nm: float = 0.0,
+        current_a: float = 0.0,
+        at_stop: bool = False,
+    ) -> None:
+        self.angle_rad = angle_rad
+        self.speed_rad_s = speed_rad_s
+        # delivered by the motor at the output, current-limited
+        self.motor_torque_nm = motor_torque_nm
+        self.current_a = current_a
+        self.at_stop = at_stop  # resting against a hard stop
 
 
 class ServoModule:

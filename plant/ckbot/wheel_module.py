@@ -49,14 +49,20 @@ def load_wheel_params(path: Path | None = None) -> WheelModuleParams:
     )
 
 
-@dataclass(frozen=True)
 class WheelState:
     """Plant truth (for benches, logs and tests, not for firmware)."""
 
-    angle_rad: float = 0.0  # unwrapped
-    speed_rad_s: float = 0.0
-    motor_torque_nm: float = 0.0
-    current_a: float = 0.0
+    def __init__(
+        self,
+        angle_rad: float = 0.0,
+        speed_rad_s: float = 0.0,
+        motor_torque_nm: float = 0.0,
+        current_a: float = 0.0,
+    ) -> None:
+        self.angle_rad = angle_rad  # unwrapped
+        self.speed_rad_s = speed_rad_s
+        self.motor_torque_nm = motor_torque_nm
+        self.current_a = current_a
 
 
 class WheelModule:

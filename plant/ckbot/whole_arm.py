@@ -151,41 +151,67 @@ def _arm(config: ConfigFile, raw: dict[str, Any], where: str) -> ArmParams:
 
 
 # -- state read back ------------------------------------------------------------------------
-@dataclass(frozen=True)
 class JointReading:
-    arm: str
-    index: int  # 0 at the base
-    angle_rad: float
-    speed_rad_s: float
-    motor_torque_nm: float  # the module's actual output torque (what current sense reports)
+    def __init__(
+        self, arm: str, index: int, angle_rad: float, speed_rad_s: float, motor_torque_nm: float
+    ) -> None:
+        self.arm = arm
+        self.index = index  # 0 at the base
+        self.angle_rad = angle_rad
+        self.speed_rad_s = speed_rad_s
+        # the module's actual output torque (what current sense reports)
+        self.motor_torque_nm = motor_torque_nm
 
 
-@dataclass(frozen=True)
 class WholeArmState:
     """Plant truth after a step (for benches, logs and tests; firmware sees only the modules)."""
 
-    time_s: float
-    joints: tuple[JointReading, ...]
-    effector_positions_m: tuple[tuple[float, float], ...]  # arc centre point, per arm
-    effector_distance_m: float  # between the first and the last arm's effector
-    object_pose: tuple[float, float, float]  # x_m, y_m, angle_rad
-    object_speed_m_s: float
-    object_angular_speed_rad_s: float
-    effector_contacts: tuple[bool, ...]  # per arm: its effector touches the object
-    link_contacts: tuple[tuple[bool, ...], ...]  # per arm, per link: that link touches it
-    escaped: bool
+    def __init__(
+        self,
+        time_s: float,
+        joints: tuple[JointReading, ...],
+        effector_positions_m: tuple[tuple[float, float], ...],
+        effector_distance_m: float,
+        object_pose: tuple[float, float, float],
+        object_speed_m_s: float,
+        object_angular_speed_rad_s: float,
+        effector_contacts: tuple[bool, ...],
+        link_contacts: tuple[tuple[bool, ...], ...],
+        escaped: bool,
+    ) -> None:
+        self.time_s = time_s
+        self.joints = joints
+        self.effector_positions_m = effector_positions_m  # arc centre point, per arm
+        # between the first and the last arm's effector
+        self.effector_distance_m = effector_distance_m
+        self.object_pose = object_pose  # x_m, y_m, angle_rad
+        self.object_speed_m_s = object_speed_m_s
+        self.object_angular_speed_rad_s = object_angular_speed_rad_s
+        self.effector_contacts = effector_contacts  # per arm: its effector touches the object
+        self.link_contacts = link_contacts  # per arm, per link: that link touches it
+        self.escaped = escaped
 
 
-@dataclass
 class _Joint:
-    module: ServoModule
-    parent: pymunk.Body
-    child: pymunk.Body
-    damper: pymunk.DampedRotarySpring
-    parent_dynamic: bool
-    drive_nm: float = 0.0
-    damping_nm_s_rad: float = 0.0
-    drive_gain: float = 1.0
+    def __init__(
+        self,
+        module: ServoModule,
+        parent: pymunk.Body,
+        child: pymunk.Body,
+        damper: pymunk.DampedRotarySpring,
+        parent_dynamic: bool,
+        drive_nm: float = 0.0,
+        damping_nm_s_rad: float = 0.0,
+        drive_gain: float = 1.0,
+    ) -> None:
+        self.module = module
+        self.parent = parent
+        self.child = child
+        self.damper = damper
+        self.parent_dynamic = parent_dynamic
+        self.drive_nm = drive_nm
+        self.damping_nm_s_rad = damping_nm_s_rad
+        self.drive_gain = drive_gain
 
 
 class WholeArmPlant:

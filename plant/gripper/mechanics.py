@@ -54,7 +54,6 @@ Sign conventions (motor angles; these are what the sensors see):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Final
 
 import pymunk
@@ -69,23 +68,32 @@ GRIPPER_GROUP: Final = 1  # shapes of one group never collide with each other in
 _expm1: Final = math.expm1
 
 
-@dataclass(frozen=True)
 class ContactFlags:
     """Ground truth: which gripper surface touches the object after the last step."""
 
-    left_upper: bool = False
-    left_lower: bool = False
-    right_upper: bool = False
-    right_lower: bool = False
-    palm: bool = False
+    def __init__(
+        self,
+        left_upper: bool = False,
+        left_lower: bool = False,
+        right_upper: bool = False,
+        right_lower: bool = False,
+        palm: bool = False,
+    ) -> None:
+        self.left_upper = left_upper
+        self.left_lower = left_lower
+        self.right_upper = right_upper
+        self.right_lower = right_lower
+        self.palm = palm
 
 
-@dataclass
 class _RollerPair:
-    lower: pymunk.Body
-    upper: pymunk.Body
-    inward_sign: float  # lower-roller pymunk angle = inward_sign * motor angle
-    inertia_kg_m2: float
+    def __init__(
+        self, lower: pymunk.Body, upper: pymunk.Body, inward_sign: float, inertia_kg_m2: float
+    ) -> None:
+        self.lower = lower
+        self.upper = upper
+        self.inward_sign = inward_sign  # lower-roller pymunk angle = inward_sign * motor angle
+        self.inertia_kg_m2 = inertia_kg_m2
 
 
 def _drive_torque_nm(a: float, c: float, speed: float, inertia: float, h: float) -> float:

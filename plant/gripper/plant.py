@@ -20,7 +20,6 @@ never read it.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Final, TypeAlias
 
 import numpy as np
@@ -43,22 +42,36 @@ SENSOR_STREAMS: Final = (
 )
 
 
-@dataclass(frozen=True)
 class GripperTruth:
     """Ground-truth snapshot (never for firmware)."""
 
-    opening_width_m: float
-    squeeze_angle_rad: float  # motor angle, 0 fully open, positive closing
-    squeeze_speed_rad_s: float
-    left_roller_angle_rad: float  # motor angle, positive inward
-    right_roller_angle_rad: float
-    left_roller_speed_rad_s: float
-    right_roller_speed_rad_s: float
-    squeeze_current_a: float
-    left_current_a: float
-    right_current_a: float
-    object_pose: tuple[float, float, float] | None  # (x_m, y_m, angle_rad)
-    contacts: ContactFlags
+    def __init__(
+        self,
+        opening_width_m: float,
+        squeeze_angle_rad: float,
+        squeeze_speed_rad_s: float,
+        left_roller_angle_rad: float,
+        right_roller_angle_rad: float,
+        left_roller_speed_rad_s: float,
+        right_roller_speed_rad_s: float,
+        squeeze_current_a: float,
+        left_current_a: float,
+        right_current_a: float,
+        object_pose: tuple[float, float, float] | None,
+        contacts: ContactFlags,
+    ) -> None:
+        self.opening_width_m = opening_width_m
+        self.squeeze_angle_rad = squeeze_angle_rad  # motor angle, 0 fully open, positive closing
+        self.squeeze_speed_rad_s = squeeze_speed_rad_s
+        self.left_roller_angle_rad = left_roller_angle_rad  # motor angle, positive inward
+        self.right_roller_angle_rad = right_roller_angle_rad
+        self.left_roller_speed_rad_s = left_roller_speed_rad_s
+        self.right_roller_speed_rad_s = right_roller_speed_rad_s
+        self.squeeze_current_a = squeeze_current_a
+        self.left_current_a = left_current_a
+        self.right_current_a = right_current_a
+        self.object_pose = object_pose  # (x_m, y_m, angle_rad)
+        self.contacts = contacts
 
 
 class GripperPlant:

@@ -64,13 +64,21 @@ class DcMotorState:
     angle_rad: float = 0.0
 
 
-@dataclass(frozen=True)
 class _Discretisation:
-    phi: tuple[tuple[float, ...], ...]  # 3 x 3
-    gamma: tuple[tuple[float, ...], ...]  # 3 x 2
-    current_decay: float  # exp(-dt R / L)
-    current_average: float  # g = (tau_e/dt) (1 - exp(-dt/tau_e))
-    emf_torque_per_speed: float  # c_e = Kt Ke (1 - g) / R, the speed slope of tau_avg
+    def __init__(
+        self,
+        phi: tuple[tuple[float, ...], ...],
+        gamma: tuple[tuple[float, ...], ...],
+        current_decay: float,
+        current_average: float,
+        emf_torque_per_speed: float,
+    ) -> None:
+        self.phi = phi  # 3 x 3
+        self.gamma = gamma  # 3 x 2
+        self.current_decay = current_decay  # exp(-dt R / L)
+        self.current_average = current_average  # g = (tau_e/dt) (1 - exp(-dt/tau_e))
+        # c_e = Kt Ke (1 - g) / R, the speed slope of tau_avg
+        self.emf_torque_per_speed = emf_torque_per_speed
 
 
 def _sign(value: float) -> float:
