@@ -38,17 +38,15 @@ def spaced(bits: str) -> str:
 
 
 def ref_stuff(bits: str) -> str:
-    """Insert a complementary bit after five equal bits; it counts toward the next run."""
-    out, last, run = [], None, 0
+    """Insert a complementary bit after five equal bits; it counts toward the next run.
+
+    Written from the rule, not from the code under test: look back at what has been sent."""
+    out = ""
     for bit in bits:
-        out.append(bit)
-        run = run + 1 if bit == last else 1
-        last = bit
-        if run == 5:
-            last = "1" if bit == "0" else "0"
-            out.append(last)
-            run = 1
-    return "".join(out)
+        out += bit
+        if len(out) >= 5 and len(set(out[-5:])) == 1:
+            out += "1" if bit == "0" else "0"
+    return out
 
 
 def ref_destuff(wire: str) -> str:

@@ -291,11 +291,8 @@ def _run_description() -> str:
 def cmd_run(args: argparse.Namespace, out: TextIO) -> int:
     from canbench.tools.runner import RunOptions, run_scenario
 
-    load_scenario(args.scenario)  # unknown names fail before anything opens
+    load_scenario(args.scenario)  # an unknown name fails before the sweep file is read
     apply_from_sweep(args)
-    params = settings(args.params)
-    if args.duration is not None:
-        check_duration(args.duration)
     realtime = args.realtime
     attachments: tuple[Callable[[Any], Callable[[], None] | None], ...] = ()
     if args.bridge is not None:
@@ -304,17 +301,11 @@ def cmd_run(args: argparse.Namespace, out: TextIO) -> int:
         interface, channel = args.bridge
         attachments = (lambda s: start_bridge(s.primary_wire, interface, channel, s.world),)
     options = RunOptions(
-        scenario=args.scenario,
-        duration_s=args.duration,
-        seed=0 if args.seed is None else args.seed,
-        params=params,
-        log_path=args.log,
-        summary_path=args.summary,
+        **_scenario_run(args),
         plot_path=args.plot,
         realtime_rate=realtime,
         faults=tuple(args.faults),
         attachments=attachments,
-        signals_end_process=True,
     )
     show_progress = sys.stderr.isatty() if args.progress is None else args.progress
     progress = ProgressLine(sys.stderr) if show_progress else None
@@ -325,6 +316,24 @@ def cmd_run(args: argparse.Namespace, out: TextIO) -> int:
             progress.finish()
     out.write(format_summary(summary) + "\n")
     return SIGNAL_EXIT_CODES.get(summary.get("signal") or "", EXIT_OK)
+
+
+def _scenario_run(args: argparse.Namespace) -> dict[str, Any]:
+    """What `run` and `serve` give the runner alike: the scenario, its checked parameters and
+    duration, the seed and the output files, all checked before anything opens."""
+    load_scenario(args.scenario)
+    params = settings(args.params)
+    if args.duration is not None:
+        check_duration(args.duration)
+    return {
+        "scenario": args.scenario,
+        "duration_s": args.duration,
+        "seed": 0 if args.seed is None else args.seed,
+        "params": params,
+        "log_path": args.log,
+        "summary_path": args.summary,
+        "signals_end_process": True,
+    }
 
 
 class ProgressLine:
@@ -402,20 +411,7 @@ def cmd_serve(args: argparse.Namespace, out: TextIO) -> int:
         return serve_bare_wires(args, out)
     if args.wires:
         raise CliError("--wire is for bare wires: a scenario brings its own")
-    load_scenario(args.scenario)
-    params = settings(args.params)
-    if args.duration is not None:
-        check_duration(args.duration)
-    options = RunOptions(
-        scenario=args.scenario,
-        duration_s=args.duration,
-        seed=0 if args.seed is None else args.seed,
-        params=params,
-        log_path=args.log,
-        summary_path=args.summary,
-        signals_end_process=True,
-        driver=serving_driver(args),
-    )
+    options = RunOptions(**_scenario_run(args), driver=serving_driver(args))
     summary = run_scenario(options)
     out.write(format_summary(summary) + "\n")
     return SIGNAL_EXIT_CODES.get(summary.get("signal") or "", EXIT_OK)

@@ -28,6 +28,12 @@ class ModuleParams:
             raise FirmwareConfigError("torque_filter_alpha must lie in (0, 1]")
 
 
+def _check_type_string(type_string: str) -> None:
+    """A module names its type in one expedited SDO: four ASCII characters."""
+    if not (type_string.isascii() and len(type_string) == 4):
+        raise FirmwareConfigError("type_string must be 4 ASCII characters (one expedited SDO)")
+
+
 @dataclass(frozen=True)
 class ServoParams:
     type_string: str
@@ -51,8 +57,7 @@ class ServoParams:
     current_gain_v_a: float
 
     def __post_init__(self) -> None:
-        if len(self.type_string.encode("ascii")) != 4:
-            raise FirmwareConfigError("type_string must be 4 ASCII characters (one expedited SDO)")
+        _check_type_string(self.type_string)
         if not self.pot_volts_at_max_v > self.pot_volts_at_min_v:
             raise FirmwareConfigError("pot volts at max must exceed volts at min")
         if not 0.0 < self.torque_limit_nm <= self.torque_limit_max_nm:
@@ -87,8 +92,7 @@ class WheelParams:
     current_gain_v_a: float
 
     def __post_init__(self) -> None:
-        if len(self.type_string.encode("ascii")) != 4:
-            raise FirmwareConfigError("type_string must be 4 ASCII characters (one expedited SDO)")
+        _check_type_string(self.type_string)
         if self.counts_per_rev < 1 or not self.no_load_speed_rad_s > 0:
             raise FirmwareConfigError("wheel counts_per_rev and no-load speed must be positive")
 

@@ -11,6 +11,7 @@ module in C, firmware/ckbot_c, built on first use by `canbench firmware build`'s
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 from canbench.firmware.ckbot.config import CkbotFirmwareParams
 from canbench.firmware.ckbot.module_app import CkbotModuleApp, ckbot_module
@@ -91,48 +92,45 @@ def module_firmware(firmware: str, node_id: int, params: CkbotFirmwareParams | N
     raise ValueError(f"module firmware must be one of {', '.join(MODULE_FIRMWARES)}: {firmware!r}")
 
 
-def servo_module_node(
-    world: World,
-    node_id: int,
-    plant: ServoModule,
-    *,
-    params: CkbotFirmwareParams | None = None,
-    clock_drift_ppm: float = 0.0,
-    channel: str = "can0",
-    firmware: str = "python",
-) -> ModuleNode:
+@dataclass(frozen=True)
+class ModuleOptions:
+    """How a module node is built, alike for servo and wheel modules."""
+
+    params: CkbotFirmwareParams | None = None
+    clock_drift_ppm: float = 0.0
+    channel: str = "can0"
+    firmware: str = "python"
+
+
+def servo_module_node(world: World, node_id: int, plant: ServoModule, **options: Any) -> ModuleNode:
+    """A servo module: its pot on the ADC. `options`: the fields of ModuleOptions."""
     hal, pins = _bridge_hal(plant)
     hal.adc["pot"] = AdcChannel(plant.pot_voltage_v, vref_v=ADC_VREF_V, bits=ADC_BITS)
-    mcu = Mcu(
-        world,
-        f"module{node_id}",
-        module_firmware(firmware, node_id, params),
-        hal=hal,
-        can_channels=(channel,),
-        clock_drift_ppm=clock_drift_ppm,
-    )
-    return ModuleNode(node_id, mcu, plant, pins)
+    return _module_node(world, node_id, plant, hal, pins, ModuleOptions(**options))
 
 
-def wheel_module_node(
-    world: World,
-    node_id: int,
-    plant: WheelModule,
-    *,
-    params: CkbotFirmwareParams | None = None,
-    clock_drift_ppm: float = 0.0,
-    channel: str = "can0",
-    firmware: str = "python",
-) -> ModuleNode:
+def wheel_module_node(world: World, node_id: int, plant: WheelModule, **options: Any) -> ModuleNode:
+    """A wheel module: its encoder on the quadrature decoder. `options`: as servo_module_node."""
     hal, pins = _bridge_hal(plant)
     kernel = world.kernel
     hal.qdec["encoder"] = QuadratureDecoder(plant.encoder_count, lambda: kernel.now_s)
+    return _module_node(world, node_id, plant, hal, pins, ModuleOptions(**options))
+
+
+def _module_node(
+    world: World,
+    node_id: int,
+    plant: ServoModule | WheelModule,
+    hal: Hal,
+    pins: HBridgePins,
+    options: ModuleOptions,
+) -> ModuleNode:
     mcu = Mcu(
         world,
         f"module{node_id}",
-        module_firmware(firmware, node_id, params),
+        module_firmware(options.firmware, node_id, options.params),
         hal=hal,
-        can_channels=(channel,),
-        clock_drift_ppm=clock_drift_ppm,
+        can_channels=(options.channel,),
+        clock_drift_ppm=options.clock_drift_ppm,
     )
     return ModuleNode(node_id, mcu, plant, pins)
