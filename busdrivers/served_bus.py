@@ -14,7 +14,11 @@ time, and what it sends goes out at the held instant. A bus that more than one t
 `THREADED_SLICE_NS` at most `world.THREADED_LOCKSTEP_RATE` times the wall clock, the in-process
 rule (`busdrivers.interface`): the other thread's answer goes out within a slice of when it acts.
 An observer (`observer=True`: loggers, viewers) grants nothing and holds nothing: frames stream
-to it and `recv(timeout)` waits `timeout` seconds of wall time.
+to it and `recv(timeout)` waits `timeout` seconds of wall time. A paced lockstep client
+(`pace=RATE`) also lets virtual time follow its own wall clock at RATE: before each send it
+grants what its wall clock ran since it joined, times RATE, beyond what it already granted, so
+a client that paces itself by wall-clock sleeps (`can.player`, by its log's timestamps) sends
+at the virtual instants those sleeps stand for.
 
 In real time (`canbench serve --realtime`) the server paces and every client simply sends and
 receives: `recv(timeout)` waits `timeout / rate` of wall time, frames arrive at their
@@ -25,6 +29,7 @@ to the Unix time it stands for, from the mapping the server publishes (`time_map
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import socket
 import threading
@@ -92,6 +97,7 @@ class ServedBus(BusABC):
         receive_own_messages: bool = False,
         listen_only: bool = False,
         observer: bool = False,
+        pace: float | None = None,
         token: str | None = None,
         node_name: str | None = None,
         mailboxes: int = 3,
@@ -101,6 +107,8 @@ class ServedBus(BusABC):
     ) -> None:
         self.address = address
         self.observer = bool(observer)
+        self.pace = _pace(pace, self.observer)
+        self._pace_anchor: tuple[float, int] | None = None  # (wall s, virtual ns) at the start
         self._can_protocol = CanProtocol.CAN_FD if fd else CanProtocol.CAN_20
         self._rx: deque[can.Message] = deque()
         self._read_lock = threading.Lock()
@@ -312,10 +320,24 @@ class ServedBus(BusABC):
         self._check_open()
         self._note_thread()
         frame = _checked_frame(msg, self._can_protocol, self.channel)
+        if self.pace is not None and self._lockstep:
+            self._follow_wall_clock(self.pace)
         if not self.realtime and self._pending() >= self.capacity:
             self._wait_room(timeout)
         self._write(pack([SEND, *self.wire_frame(msg, frame)]), hold=self._lockstep)
         self._sends += 1
+
+    def _follow_wall_clock(self, rate: float) -> None:
+        """Grant the virtual time this client's wall clock has run since its first send, times
+        `rate`, that it has not granted yet (none on the first send: it anchors the clocks)."""
+        wall = time.perf_counter()
+        if self._pace_anchor is None:
+            self._pace_anchor = (wall, self.now_ns)
+            return
+        start_wall, start_ns = self._pace_anchor
+        behind_ns = start_ns + round((wall - start_wall) * rate * NS_PER_S) - self.now_ns
+        if behind_ns > 0:
+            self._grant(behind_ns, 0)
 
     def wire_frame(self, msg: can.Message, frame: Any = None) -> list[Any]:
         """[id, data, dlc, flags] of a checked frame, as SEND and PERIODIC carry it."""
@@ -407,6 +429,22 @@ class ServedBus(BusABC):
         with contextlib.suppress(OSError):
             self._sock.shutdown(socket.SHUT_RDWR)
         self._sock.close()
+
+
+def _pace(pace: float | str | None, observer: bool) -> float | None:
+    """The speed factor of a paced lockstep client, checked (python-can's command-line tools
+    pass `--bus-kwargs pace=1` as a number, a Python caller may pass anything)."""
+    if pace is None:
+        return None
+    try:
+        rate = float(pace)
+    except (TypeError, ValueError):
+        raise ValueError(f"pace must be a number, got {pace!r}") from None
+    if not (math.isfinite(rate) and rate > 0):
+        raise ValueError(f"pace must be a finite speed factor > 0, got {pace!r}")
+    if observer:
+        raise ValueError("an observer grants no time: pace is for lockstep clients")
+    return rate
 
 
 def _filters(filters: can.typechecking.CanFilters | None) -> list[list[Any]]:

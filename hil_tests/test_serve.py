@@ -258,6 +258,54 @@ def test_can_player_replays_3600_frames_onto_a_served_wire_and_none_is_lost(tmp_
     assert re.search(r"client \d \(can0-client\d on can0, lockstep\) left", log_lines.read_text())
 
 
+def test_a_paced_can_player_sends_at_its_logs_instants_in_virtual_time(tmp_path):
+    """`--bus-kwargs pace=1` (before the file: after it the player takes words as its own):
+    virtual time follows the player's wall clock, so its frames, 10 ms apart in the log, keep
+    that schedule on the served wire: frame k never sooner than k x 10 ms after the first (the
+    player sleeps until each frame's time), later only by the player's own lateness."""
+    gap_s, count = 0.01, 40
+    source = tmp_path / "source.log"
+    with can.Logger(str(source)) as log:
+        for i in range(count):
+            log(can.Message(timestamp=DEFAULT_EPOCH_S + i * gap_s, arbitration_id=0x123,
+                            data=bytes([i]), is_extended_id=False))  # fmt: skip
+    played = tmp_path / "played.log"
+    with processes() as started:
+        address, _ = serve(started, tmp_path, "--wait", "2", "--duration", "30")
+        channel = f"can0@{address}"
+        logger = subprocess.Popen(
+            [sys.executable, "-m", "can.logger", "-i", "canbench", "-c", channel, "-f",
+             str(played), "--bus-kwargs", "observer=True"], stdout=subprocess.DEVNULL,
+        )  # fmt: skip
+        started.append(logger)
+        player = subprocess.Popen(
+            [sys.executable, "-m", "can.player", "-i", "canbench", "--bus-kwargs", "pace=1",
+             "-c", channel, str(source)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+            text=True,
+        )  # fmt: skip
+        started.append(player)
+        assert finish(player) == 0, player.stderr.read()
+        assert finish(started[0]) == 0
+        logger.send_signal(signal.SIGINT)
+        assert finish(logger) == 0
+    stamps = [m.timestamp for m in read_log(played)]
+    assert len(stamps) == count
+    since_first = [t - stamps[0] for t in stamps]
+    assert all(s >= k * gap_s - 2e-4 for k, s in enumerate(since_first))  # a frame's time
+    assert since_first[-1] < (count - 1) * gap_s + 1.0  # late by its own sleeps only
+
+
+def test_pace_is_for_lockstep_clients_and_must_be_a_speed_factor():
+    from canbench.busdrivers.served_bus import _pace
+
+    assert _pace(None, False) is None and _pace("2", False) == 2.0
+    for bad in ("fast", 0, -1, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="pace must be"):
+            _pace(bad, False)
+    with pytest.raises(ValueError, match="an observer grants no time"):
+        _pace(1, True)
+
+
 def test_a_canopen_master_in_another_process_enables_a_served_drive_in_virtual_milliseconds(
     tmp_path,
 ):
