@@ -165,13 +165,7 @@ def gripper_drive(instance: str) -> Callable[[], FuzzTarget]:
 
         config = load_drive_config(instance)
         world = World(seed=1)
-        pins = drive_node.DrivePins(
-            motor_volts=lambda volts: None,
-            current_sense_v=lambda: config.current_sense_offset_v,
-            pot_v=lambda: 0.5 * config.pot_supply_v,
-            encoder_edges=lambda: 0,
-        )
-        mcu = drive_node.build_drive(world, instance, pins)
+        mcu = drive_node.build_drive(world, instance, drive_node.idle_pins(config))
         target = FuzzTarget(world, world.wire("can0"), mcu, config.node_id, [], True)
         target.apps = _track_apps(mcu)
         return target

@@ -80,13 +80,7 @@ def gripper_drive(instance: str):
         config = load_drive_config(instance)
         world = World(seed=2)
         listener = CanbenchBus("can0", world=world, node_name="master")
-        pins = drive_node.DrivePins(
-            motor_volts=lambda volts: None,
-            current_sense_v=lambda: config.current_sense_offset_v,
-            pot_v=lambda: 0.5 * config.pot_supply_v,
-            encoder_edges=lambda: 0,
-        )
-        mcu = drive_node.build_drive(world, instance, pins)
+        mcu = drive_node.build_drive(world, instance, drive_node.idle_pins(config))
         world.kernel.run_for(0.01)
         beats = [m for m in iter(lambda: listener.recv(0), None)]
         assert beats and beats[0].data == BOOT_UP  # it announced itself at power-on

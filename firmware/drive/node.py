@@ -46,6 +46,17 @@ class DrivePins:
     bridge_enable: Callable[[bool], None] | None = None
 
 
+def idle_pins(config: DriveConfig) -> DrivePins:
+    """The pins of a drive on a bench where nothing moves: zero current, the pot mid-stroke,
+    the encoder still, the terminal volts going nowhere (protocol tests, fuzzing)."""
+    return DrivePins(
+        motor_volts=lambda volts: None,
+        current_sense_v=lambda: config.current_sense_offset_v,
+        pot_v=lambda: 0.5 * config.pot_supply_v,
+        encoder_edges=lambda: 0,
+    )
+
+
 def build_drive(
     world: World,
     instance: str,

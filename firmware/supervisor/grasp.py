@@ -94,12 +94,26 @@ class Side(Enum):
 
 
 class Torques:
+    """The three torque targets of one decision: a value, equal to another with the same."""
+
     def __init__(
         self, squeeze_nm: float = 0.0, left_nm: float = 0.0, right_nm: float = 0.0
     ) -> None:
         self.squeeze_nm = squeeze_nm
         self.left_nm = left_nm
         self.right_nm = right_nm
+
+    def as_tuple(self) -> tuple[float, float, float]:
+        return (self.squeeze_nm, self.left_nm, self.right_nm)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Torques) and self.as_tuple() == other.as_tuple()
+
+    def __hash__(self) -> int:
+        return hash(self.as_tuple())
+
+    def __repr__(self) -> str:
+        return "Torques(squeeze_nm={}, left_nm={}, right_nm={})".format(*self.as_tuple())
 
 
 ZERO: Final = Torques()
