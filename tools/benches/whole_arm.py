@@ -36,6 +36,7 @@ from canbench.tools.benches.ckbot_modules import (
 from canbench.tools.benches.whole_arm_host import (
     CHANNEL,
     Motion,
+    Phase,
     Planner,
     load_planner_params,
     plan_motions,
@@ -192,7 +193,7 @@ class WholeArmScenario(Scenario):
     def _record(self) -> None:
         s = self.plant.state
         self.trace.append((s.time_s, s.effector_distance_m, s.object_pose[:2], self.planner.phase))
-        if self.planner.phase in ("squeeze", "settle"):
+        if self.planner.phase in (Phase.SQUEEZE, Phase.SETTLE):
             self.squeeze_distances_m.append(s.effector_distance_m)
 
     def finished(self) -> bool:

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from enum import StrEnum
 from statistics import NormalDist
 from typing import Any
 
@@ -147,6 +148,17 @@ def distance_sigma_m(
     return math.sqrt(sum(g * g for g in grads)) * math.radians(sigma_deg)
 
 
+class Phase(StrEnum):
+    """The planner's phases, in order (strings: the summary and the plot name them)."""
+
+    DISCOVER = "discover"
+    CONFIGURE = "configure"
+    PRESHAPE = "preshape"
+    SQUEEZE = "squeeze"
+    SETTLE = "settle"
+    HOLD = "hold"
+
+
 class Planner:
     """The host node: discover, configure, preshape, squeeze, terminate."""
 
@@ -172,15 +184,17 @@ class Planner:
                 raise ScenarioError(
                     f"motion {m.name!r} needs points of {len(self.node_ids)} angles"
                 )
-        squeeze = [i for i, m in enumerate(motions) if m.phase == "squeeze"]
+        squeeze = [i for i, m in enumerate(motions) if m.phase == Phase.SQUEEZE]
         if squeeze != [len(motions) - 1] or len(motions) < 2:
             raise ScenarioError("the plan needs exactly one squeeze, last, after a preshape")
         if len(thresholds_nm) != len(arm_params.arms):
             raise ScenarioError("the plan needs one torque threshold per arm")
         self.squeeze_index = squeeze[0]
+        self.configure_started_s = 0.0
+        self._configured = 0
         check_squeeze_monotonic(arm_params, motions[-1])
-        self.phase = "discover"
-        self.phase_log: list[tuple[float, str]] = [(0.0, "discover")]
+        self.phase = Phase.DISCOVER
+        self.phase_log: list[tuple[float, Phase]] = [(0.0, Phase.DISCOVER)]
         self.waypoint_log: list[tuple[float, str]] = []
         self.started_s = self.kernel.now_s
         self.segment_start_s = 0.0
@@ -197,7 +211,7 @@ class Planner:
         self.sdo_failures = 0
         self.task = self.kernel.every(1.0 / command_rate_hz, self.step, name="planner")
 
-    def _enter(self, phase: str) -> None:
+    def _enter(self, phase: Phase) -> None:
         self.phase = phase
         self.phase_log.append((round(self.kernel.now_s, 4), phase))
 
@@ -205,7 +219,7 @@ class Planner:
     def step(self) -> None:
         self.cluster.poll()
         now = self.kernel.now_s
-        if self.phase == "discover":
+        if self.phase == Phase.DISCOVER:
             if set(self.node_ids) <= set(self.cluster.modules):
                 self._configure()
             elif now - self.started_s > self.p.discover_timeout_s:
@@ -213,23 +227,23 @@ class Planner:
                     "modules missing: "
                     + str(sorted(set(self.node_ids) - set(self.cluster.modules)))
                 )
-        elif self.phase == "configure":
+        elif self.phase == Phase.CONFIGURE:
             if self._configured >= len(self.node_ids):
                 self._start_motion()
             elif now - self.configure_started_s > self.p.configure_timeout_s:
                 self._terminate("status configuration timed out")
-        elif self.phase in ("preshape", "squeeze", "settle"):
+        elif self.phase in (Phase.PRESHAPE, Phase.SQUEEZE, Phase.SETTLE):
             missing = sorted(set(self.node_ids) - set(self.cluster.modules))
             if missing:
                 # silent for 2 s: on a saturated wire the heartbeats are the first to starve
                 self._terminate(f"modules dropped by the cluster: {missing}")
                 return
             self._move(now)
-        elif self.phase == "hold":
+        elif self.phase == Phase.HOLD:
             return
 
     def _configure(self) -> None:
-        self._enter("configure")
+        self._enter(Phase.CONFIGURE)
         self.configure_started_s = self.kernel.now_s
         self._configured = 0
 
@@ -256,14 +270,14 @@ class Planner:
         measured = self.measured_deg()
         if measured is None:
             return  # the first status frames are still on their way
-        self._enter("preshape")
+        self._enter(Phase.PRESHAPE)
         self.waypoint_log.append((round(self.kernel.now_s, 4), self.motions[0].name))
         self.segment = 0
         self.segment_from = measured  # the first motion starts where the arms are
         self.segment_start_s = self.kernel.now_s
 
     def _move(self, now: float) -> None:
-        if self.phase != "settle":
+        if self.phase != Phase.SETTLE:
             m = self.motions[self.segment]
             f = min(1.0, (now - self.segment_start_s) / m.duration_s)
             self.target_deg = m.at(f)
@@ -280,19 +294,19 @@ class Planner:
         measured = self.measured_deg()
         if measured is not None:
             self.history.append((now, measured))
-        if self.phase == "settle":
+        if self.phase == Phase.SETTLE:
             self._check_termination(now)
 
     def _next_segment(self, now: float) -> None:
         if self.segment == self.squeeze_index:
             self.squeeze_ended_s = now
-            self._enter("settle")
+            self._enter(Phase.SETTLE)
             return
         self.segment += 1
         self.segment_start_s = now
         if self.segment == self.squeeze_index:
             self.squeeze_started_s = now
-            self._enter("squeeze")
+            self._enter(Phase.SQUEEZE)
         else:
             self.waypoint_log.append((round(now, 4), self.motions[self.segment].name))
 
@@ -385,7 +399,7 @@ class Planner:
     def _terminate(self, reason: str) -> None:
         self.terminated_at_s = self.kernel.now_s
         self.termination = reason
-        self._enter("hold")
+        self._enter(Phase.HOLD)
 
     def close(self) -> None:
         self.task.stop()

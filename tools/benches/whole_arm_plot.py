@@ -6,6 +6,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from canbench.tools.benches.whole_arm_host import Phase
+
 if TYPE_CHECKING:
     from canbench.tools.benches.whole_arm import WholeArmScenario
 
@@ -24,7 +26,9 @@ def plot_run(bench: WholeArmScenario, path: Path) -> None:
     t = [p[0] for p in bench.trace]
     ax_d.plot(t, [p[1] * 1000 for p in bench.trace], lw=1.2)
     marks = planner.waypoint_log + [
-        (time_s, phase) for time_s, phase in planner.phase_log if phase in ("squeeze", "hold")
+        (time_s, phase)
+        for time_s, phase in planner.phase_log
+        if phase in (Phase.SQUEEZE, Phase.HOLD)
     ]
     top = max((p[1] for p in bench.trace), default=0.0) * 1000
     for time_s, label in marks:
@@ -34,7 +38,7 @@ def plot_run(bench: WholeArmScenario, path: Path) -> None:
     ax_d.set_ylabel("effector distance [mm]")
     ax_d.set_title(f"{bench.layout}, {len(bench.nodes)} modules: plan", fontsize=9)
     ax_d.grid(alpha=0.3)
-    squeeze = [p for p in bench.trace if p[3] in ("squeeze", "settle", "hold")]
+    squeeze = [p for p in bench.trace if p[3] in (Phase.SQUEEZE, Phase.SETTLE, Phase.HOLD)]
     ax_s.plot([p[0] for p in squeeze], [p[1] * 1000 for p in squeeze], lw=1.2)
     ax_s.set_xlabel("time [s]")
     ax_s.set_ylabel("effector distance [mm] (squeeze)")

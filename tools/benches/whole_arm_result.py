@@ -7,6 +7,7 @@ import math
 from typing import TYPE_CHECKING, Any
 
 from canbench.firmware.ckbot.protocol import COMMAND_BASE, STATUS_BASE
+from canbench.tools.benches.whole_arm_host import Phase
 
 if TYPE_CHECKING:
     from canbench.tools.benches.whole_arm import WholeArmScenario
@@ -84,7 +85,7 @@ def summary(bench: WholeArmScenario) -> dict[str, Any]:
 
 def status_delivered(bench: WholeArmScenario) -> float | None:
     """Status frames on the wire over those the modules' event timers asked for."""
-    configured_at = next((t for t, p in bench.planner.phase_log if p == "configure"), None)
+    configured_at = next((t for t, p in bench.planner.phase_log if p == Phase.CONFIGURE), None)
     if configured_at is None:
         return None
     period_s = bench.planner.p.status_period_ms / 1000.0
