@@ -15,7 +15,7 @@ from canbench.plant.ckbot.edge_roll import (
     LOST_NO_ROLL,
     EdgeRollParams,
     EdgeRollPlant,
-    GraspParams,
+    RollingGrasp,
     load_edge_roll_params,
     rectangle_corners,
     rectangle_legs,
@@ -29,7 +29,7 @@ PAPER_DISTANCE_M = 15.9
 
 
 @pytest.fixture(scope="module")
-def grasp() -> GraspParams:
+def grasp() -> RollingGrasp:
     return planned_grasp(PARAMS)
 
 
@@ -60,7 +60,7 @@ def straight(
     return state
 
 
-def test_no_pull_toward_h0_the_slide_is_linear_in_time(grasp: GraspParams) -> None:
+def test_no_pull_toward_h0_the_slide_is_linear_in_time(grasp: RollingGrasp) -> None:
     """Constant gamma: h drifts at cos(theta) v sin(gamma) for as long as it lasts, no decay."""
     plant = EdgeRollPlant(quiet(math.radians(3.0)), grasp, np.random.default_rng(0))
     after_10 = straight(plant, 10.0).h_m - grasp.h0_m
@@ -72,7 +72,7 @@ def test_no_pull_toward_h0_the_slide_is_linear_in_time(grasp: GraspParams) -> No
 
 @pytest.mark.parametrize(("sign", "h_moves"), [(1.0, -1.0), (-1.0, 1.0)])
 def test_positive_gamma_slides_the_object_up_so_h_falls(
-    grasp: GraspParams, sign: float, h_moves: float
+    grasp: RollingGrasp, sign: float, h_moves: float
 ) -> None:
     plant = EdgeRollPlant(quiet(sign * math.radians(3.0)), grasp, np.random.default_rng(0))
     state = straight(plant, 1.0)
@@ -82,7 +82,7 @@ def test_positive_gamma_slides_the_object_up_so_h_falls(
 
 @pytest.mark.parametrize("forward_m", [0.0, 0.1, -0.1])
 def test_turning_the_arm_moves_h_by_the_reach_geometry(
-    grasp: GraspParams, forward_m: float
+    grasp: RollingGrasp, forward_m: float
 ) -> None:
     """dh = cos(theta) (x_e cos(delta) + y_e sin(delta)) d(alpha), the base standing still."""
     delta = math.radians(2.0)
@@ -96,7 +96,7 @@ def test_turning_the_arm_moves_h_by_the_reach_geometry(
     assert state1.h_m - state0.h_m == pytest.approx(expected_m, rel=1e-9, abs=1e-15)
 
 
-def test_a_reach_across_the_base_takes_corners_without_sliding(grasp: GraspParams) -> None:
+def test_a_reach_across_the_base_takes_corners_without_sliding(grasp: RollingGrasp) -> None:
     """x_e = 0: E lies on the axle line and moves along the heading in a turn."""
     plant = EdgeRollPlant(quiet(0.0), grasp, np.random.default_rng(0))
     arc = rectangle_legs(PARAMS.path, 1)[1]
@@ -113,7 +113,7 @@ def test_a_reach_across_the_base_takes_corners_without_sliding(grasp: GraspParam
     )
 
 
-def test_steering_off_loses_the_object_when_h_leaves_the_planned_band(grasp: GraspParams) -> None:
+def test_steering_off_loses_the_object_when_h_leaves_the_planned_band(grasp: RollingGrasp) -> None:
     plant = EdgeRollPlant(quiet(math.radians(3.0)), grasp, np.random.default_rng(0))
     state = straight(plant, 600.0, dt_s=0.05)
     assert not state.object_held and state.lost_reason == LOST_BAND
@@ -138,7 +138,7 @@ def test_phi_below_the_rolling_bound_cannot_roll() -> None:
     assert not state.object_held and state.lost_reason == LOST_NO_ROLL
 
 
-def test_the_sign_of_phi_sets_the_rolling_direction(grasp: GraspParams) -> None:
+def test_the_sign_of_phi_sets_the_rolling_direction(grasp: RollingGrasp) -> None:
     mirrored = planned_grasp(PARAMS, phi_rad=-grasp.phi_rad)
     forward = straight(EdgeRollPlant(PARAMS, mirrored, np.random.default_rng(0)), 0.1)
     assert not forward.object_held and forward.lost_reason == LOST_NO_ROLL
@@ -161,7 +161,7 @@ class IntegralSteering:
         return self.u_rad
 
 
-def swings(grasp: GraspParams, forward_m: float, left_m: float) -> tuple[float, float]:
+def swings(grasp: RollingGrasp, forward_m: float, left_m: float) -> tuple[float, float]:
     """Largest |h - h0| in the first and in the last quarter of 15.9 m straight, integral
     steering without delay or noise (3 deg misalignment)."""
     params = quiet(math.radians(3.0))
@@ -179,14 +179,14 @@ def swings(grasp: GraspParams, forward_m: float, left_m: float) -> tuple[float, 
     return max(errors[:quarter]), max(errors[-quarter:])
 
 
-def test_the_integral_loop_alone_neither_damps_nor_grows(grasp: GraspParams) -> None:
+def test_the_integral_loop_alone_neither_damps_nor_grows(grasp: RollingGrasp) -> None:
     """E on M3's axis (no reach): h'' = -cos(theta) v Ki (h - h0) for small gamma, an undamped
     oscillator; the plant has no damping of its own."""
     first, last = swings(grasp, 0.0, 0.0)
     assert last == pytest.approx(first, rel=0.15)
 
 
-def test_a_trailing_reach_damps_the_loop_and_a_leading_one_drives_it(grasp: GraspParams) -> None:
+def test_a_trailing_reach_damps_the_loop_and_a_leading_one_drives_it(grasp: RollingGrasp) -> None:
     """dh/dt gets cos(theta) x_e alpha', and alpha' = Ki (h - h0): a P term, of the sign of -x_e."""
     first, last = swings(grasp, 0.0, 0.0)
     trailing = swings(grasp, -0.05, 0.0)
@@ -195,7 +195,7 @@ def test_a_trailing_reach_damps_the_loop_and_a_leading_one_drives_it(grasp: Gras
     assert leading[1] > 2.0 * last  # grows until the arm's limit caps it
 
 
-def test_base_kinematics_close_the_rectangle(grasp: GraspParams) -> None:
+def test_base_kinematics_close_the_rectangle(grasp: RollingGrasp) -> None:
     plant = EdgeRollPlant(PARAMS, grasp, np.random.default_rng(0))
     dt_s = 0.01
     for leg in rectangle_legs(PARAMS.path, 1):
@@ -211,7 +211,7 @@ def test_base_kinematics_close_the_rectangle(grasp: GraspParams) -> None:
     assert s.distance_m == pytest.approx(perimeter_m - (8 - 2 * math.pi) * radius_m, abs=0.01)
 
 
-def test_phi_and_theta_are_part_of_the_state_and_stay_put(grasp: GraspParams) -> None:
+def test_phi_and_theta_are_part_of_the_state_and_stay_put(grasp: RollingGrasp) -> None:
     plant = EdgeRollPlant(PARAMS, grasp, np.random.default_rng(3))
     state = straight(plant, 5.0)
     assert (state.theta_rad, state.phi_rad) == (grasp.theta_rad, grasp.phi_rad)

@@ -86,7 +86,7 @@ class BaseParams:
 
 
 @dataclass(frozen=True)
-class ObjectParams:
+class CylinderParams:
     radius_m: float
     length_m: float
 
@@ -115,7 +115,7 @@ class EffectorParams:
 
 
 @dataclass(frozen=True)
-class GraspParams:
+class RollingGrasp:
     """The planned grasp and the sets it must stay in (from tools/planning, s.V)."""
 
     h0_m: float
@@ -177,7 +177,7 @@ class PathParams:
 @dataclass(frozen=True)
 class EdgeRollParams:
     base: BaseParams
-    object: ObjectParams
+    object: CylinderParams
     effector: EffectorParams
     disturbance: DisturbanceParams
     sensing: SensingParams
@@ -187,7 +187,7 @@ class EdgeRollParams:
 
 _SECTIONS: Final = {
     "base": BaseParams,
-    "object": ObjectParams,
+    "object": CylinderParams,
     "effector": EffectorParams,
     "disturbance": DisturbanceParams,
     "sensing": SensingParams,
@@ -256,7 +256,7 @@ class EdgeRollPlant:
     """Step with the wheel speeds and the arm angle; read `state`."""
 
     def __init__(
-        self, params: EdgeRollParams, grasp: GraspParams, rng: np.random.Generator
+        self, params: EdgeRollParams, grasp: RollingGrasp, rng: np.random.Generator
     ) -> None:
         self.params = params
         self.grasp = grasp

@@ -62,7 +62,7 @@ class EffectorParams:
 
 
 @dataclass(frozen=True)
-class ObjectParams:
+class PolygonParams:
     sides: int
     circumradius_m: float
     mass_kg: float
@@ -114,7 +114,7 @@ class ObjectPlacement:
 class WholeArmParams:
     link: LinkParams
     effector: EffectorParams
-    object: ObjectParams
+    object: PolygonParams
     world: WorldParams
     arms: tuple[ArmParams, ...]
     placement: ObjectPlacement
@@ -136,7 +136,7 @@ def load_whole_arm_params(layout: str = "two_arms", path: Path | None = None) ->
     return WholeArmParams(
         link=config.build(LinkParams, "link"),
         effector=config.build(EffectorParams, "effector"),
-        object=config.build(ObjectParams, "object"),
+        object=config.build(PolygonParams, "object"),
         world=config.build(WorldParams, "world"),
         arms=arms,
         placement=config.build(ObjectPlacement, f"{where}.object"),

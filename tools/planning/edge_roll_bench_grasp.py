@@ -12,7 +12,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from canbench.plant.ckbot.edge_roll import EdgeRollParams, GraspParams
+from canbench.plant.ckbot.edge_roll import EdgeRollParams, RollingGrasp
 from canbench.tools.planning.edge_roll_grasp import (
     EdgeRollProblem,
     Grasp,
@@ -58,7 +58,7 @@ def planned_grasp(
     phi_rad: float | None = None,
     theta_rad: float | None = None,
     h0_m: float | None = None,
-) -> GraspParams:
+) -> RollingGrasp:
     """The planner's recommended grasp (s.V-C), or the one given, with its secure band."""
     problem = planning_problem(params)
     limits = h_limits_m(params)
@@ -71,7 +71,7 @@ def planned_grasp(
     phi_lb = phi_lower_bound_rad(problem)
     secure = is_secure(problem, grasp)
     band = h_band_m(problem, grasp, limits) if secure else (grasp.h_m, grasp.h_m)
-    return GraspParams(
+    return RollingGrasp(
         h0_m=grasp.h_m,
         theta_rad=grasp.theta_rad,
         phi_rad=grasp.phi_rad,
