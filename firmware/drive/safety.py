@@ -47,7 +47,9 @@ HIGH_CURRENT_FRACTION: Final = (
 
 
 @dataclass(frozen=True)
-class FaultSpec:
+class FaultSignature:
+    """How the drive reports and reacts to one kind of fault (EMCY, error register, 0x2000)."""
+
     emcy_code: int
     register_bits: int
     source: int  # EMCY manufacturer byte 3
@@ -56,12 +58,12 @@ class FaultSpec:
 
 
 class Fault(enum.Enum):
-    OVER_CURRENT = FaultSpec(EMCY_OVER_CURRENT, ERROR_REGISTER_CURRENT, 5, 1 << 0, False)
-    POT = FaultSpec(EMCY_SENSOR, ERROR_REGISTER_PROFILE, 1, 1 << 1, True)
-    ENCODER = FaultSpec(EMCY_INCREMENTAL_ENCODER, ERROR_REGISTER_PROFILE, 2, 1 << 2, True)
-    CURRENT_STUCK = FaultSpec(EMCY_SENSOR, ERROR_REGISTER_PROFILE, 3, 1 << 3, False)
-    CURRENT_SATURATED = FaultSpec(EMCY_SENSOR, ERROR_REGISTER_PROFILE, 4, 1 << 4, False)
-    HEARTBEAT = FaultSpec(EMCY_HEARTBEAT, ERROR_REGISTER_COMMUNICATION, 6, 1 << 5, True)
+    OVER_CURRENT = FaultSignature(EMCY_OVER_CURRENT, ERROR_REGISTER_CURRENT, 5, 1 << 0, False)
+    POT = FaultSignature(EMCY_SENSOR, ERROR_REGISTER_PROFILE, 1, 1 << 1, True)
+    ENCODER = FaultSignature(EMCY_INCREMENTAL_ENCODER, ERROR_REGISTER_PROFILE, 2, 1 << 2, True)
+    CURRENT_STUCK = FaultSignature(EMCY_SENSOR, ERROR_REGISTER_PROFILE, 3, 1 << 3, False)
+    CURRENT_SATURATED = FaultSignature(EMCY_SENSOR, ERROR_REGISTER_PROFILE, 4, 1 << 4, False)
+    HEARTBEAT = FaultSignature(EMCY_HEARTBEAT, ERROR_REGISTER_COMMUNICATION, 6, 1 << 5, True)
 
 
 class CurrentChecks:
