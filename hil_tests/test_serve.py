@@ -220,18 +220,18 @@ def test_a_can_logger_process_records_a_served_gripper_run_as_the_in_process_log
     assert frames_of(served, 0.0) == want
 
 
-def test_can_player_replays_3600_frames_onto_a_served_wire_and_none_is_lost(tmp_path):
-    """The player only sends: its frames go out at the held instant until its TX queue is
-    full, and each send that then blocks grants time until the queue has room. On its way out
-    its node sends what it still had queued; a logger (an observer, acknowledging) gets all."""
+def play_onto_a_served_wire(
+    tmp_path: Path, frames: list[can.Message], bus_kwargs: tuple[str, ...] = ()
+) -> tuple[list[can.Message], str]:
+    """Write `frames` to a log, play it with `python -m can.player` onto a served bare wire
+    while a `can.logger` observer records the wire: what the logger got, and the server's log."""
     source = tmp_path / "source.log"
     with can.Logger(str(source)) as log:
-        for i in range(3600):
-            data = i.to_bytes(2, "little")[: i % 3]
-            stamp = DEFAULT_EPOCH_S + i * 0.0005
-            log(can.Message(timestamp=stamp, arbitration_id=0x100 + i % 50, data=data,
-                            is_extended_id=False))  # fmt: skip
+        for msg in frames:
+            log(msg)
     played = tmp_path / "played.log"
+    # bus keywords go before the file: after it the player takes every word as its own
+    options = ["--bus-kwargs", *bus_kwargs] if bus_kwargs else []
     with processes() as started:
         address, log_lines = serve(started, tmp_path, "--wait", "2", "--duration", "30")
         channel = f"can0@{address}"
@@ -241,57 +241,51 @@ def test_can_player_replays_3600_frames_onto_a_served_wire_and_none_is_lost(tmp_
         )  # fmt: skip
         started.append(logger)
         player = subprocess.Popen(
-            [sys.executable, "-m", "can.player", "-i", "canbench", "-c", channel, str(source)],
-            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+            [sys.executable, "-m", "can.player", "-i", "canbench", *options, "-c", channel,
+             str(source)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
         started.append(player)
         assert finish(player) == 0, player.stderr.read()
         assert finish(started[0]) == 0
         logger.send_signal(signal.SIGINT)
         assert finish(logger) == 0
-    sent = [(m.arbitration_id, bytes(m.data)) for m in read_log(source)]
-    got = list(read_log(played))
+    return list(read_log(played)), log_lines.read_text()
+
+
+def test_can_player_replays_3600_frames_onto_a_served_wire_and_none_is_lost(tmp_path):
+    """The player only sends: its frames go out at the held instant until its TX queue is
+    full, and each send that then blocks grants time until the queue has room. On its way out
+    its node sends what it still had queued; a logger (an observer, acknowledging) gets all."""
+    sent = [
+        can.Message(timestamp=DEFAULT_EPOCH_S + i * 0.0005, arbitration_id=0x100 + i % 50,
+                    data=i.to_bytes(2, "little")[: i % 3], is_extended_id=False)
+        for i in range(3600)
+    ]  # fmt: skip
+    got, server_log = play_onto_a_served_wire(tmp_path, sent)
     # every frame once; queued together, a node's three mailboxes send the lowest id first
-    assert sorted((m.arbitration_id, bytes(m.data)) for m in got) == sorted(sent)
+    key = [(m.arbitration_id, bytes(m.data)) for m in sent]
+    assert sorted((m.arbitration_id, bytes(m.data)) for m in got) == sorted(key)
     stamps = [m.timestamp for m in got]
     assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
-    assert re.search(r"client \d \(can0-client\d on can0, lockstep\) left", log_lines.read_text())
+    assert re.search(r"client \d \(can0-client\d on can0, lockstep\) left", server_log)
 
 
 def test_a_paced_can_player_sends_at_its_logs_instants_in_virtual_time(tmp_path):
-    """`--bus-kwargs pace=1` (before the file: after it the player takes words as its own):
-    virtual time follows the player's wall clock, so its frames, 10 ms apart in the log, keep
-    that schedule on the served wire: frame k never sooner than k x 10 ms after the first (the
-    player sleeps until each frame's time), later only by the player's own lateness."""
+    """`--bus-kwargs pace=1`: virtual time follows the player's wall clock, so its frames,
+    10 ms apart in the log, keep that schedule on the served wire: frame k never sooner than
+    k x 10 ms after the first (the player sleeps until each frame's time), later only by the
+    player's own lateness."""
     gap_s, count = 0.01, 40
-    source = tmp_path / "source.log"
-    with can.Logger(str(source)) as log:
-        for i in range(count):
-            log(can.Message(timestamp=DEFAULT_EPOCH_S + i * gap_s, arbitration_id=0x123,
-                            data=bytes([i]), is_extended_id=False))  # fmt: skip
-    played = tmp_path / "played.log"
-    with processes() as started:
-        address, _ = serve(started, tmp_path, "--wait", "2", "--duration", "30")
-        channel = f"can0@{address}"
-        logger = subprocess.Popen(
-            [sys.executable, "-m", "can.logger", "-i", "canbench", "-c", channel, "-f",
-             str(played), "--bus-kwargs", "observer=True"], stdout=subprocess.DEVNULL,
-        )  # fmt: skip
-        started.append(logger)
-        player = subprocess.Popen(
-            [sys.executable, "-m", "can.player", "-i", "canbench", "--bus-kwargs", "pace=1",
-             "-c", channel, str(source)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-            text=True,
-        )  # fmt: skip
-        started.append(player)
-        assert finish(player) == 0, player.stderr.read()
-        assert finish(started[0]) == 0
-        logger.send_signal(signal.SIGINT)
-        assert finish(logger) == 0
-    stamps = [m.timestamp for m in read_log(played)]
+    sent = [
+        can.Message(timestamp=DEFAULT_EPOCH_S + i * gap_s, arbitration_id=0x123,
+                    data=bytes([i]), is_extended_id=False)
+        for i in range(count)
+    ]  # fmt: skip
+    got, _ = play_onto_a_served_wire(tmp_path, sent, ("pace=1",))
+    stamps = [m.timestamp for m in got]
     assert len(stamps) == count
     since_first = [t - stamps[0] for t in stamps]
-    assert all(s >= k * gap_s - 2e-4 for k, s in enumerate(since_first))  # a frame's time
+    assert all(s >= k * gap_s - 2e-4 for k, s in enumerate(since_first))  # on its schedule
     assert since_first[-1] < (count - 1) * gap_s + 1.0  # late by its own sleeps only
 
 
