@@ -14,7 +14,6 @@ the H-bridge's enable line.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Final
 
 from canbench.firmware.drive.app import (
@@ -35,15 +34,24 @@ from canbench.firmware.runtime.mcu import Hal, Mcu, World
 DECODER_MAX_EDGE_RATE_HZ: Final = 1.0e6  # assumed: MCU quadrature timer input filter
 
 
-@dataclass(frozen=True)
 class DrivePins:
-    motor_volts: Callable[[float], None]
-    current_sense_v: Callable[[], float]
-    pot_v: Callable[[], float] | None = None
-    encoder_edges: Callable[[], int] | None = None
-    #: the H-bridge enable line (high: the bridge drives the terminals; low, also at reset:
-    #: the transistors are off, the terminals float)
-    bridge_enable: Callable[[bool], None] | None = None
+    """What a drive's board is wired to: each pin a callable on the bench's side."""
+
+    def __init__(
+        self,
+        motor_volts: Callable[[float], None],
+        current_sense_v: Callable[[], float],
+        pot_v: Callable[[], float] | None = None,
+        encoder_edges: Callable[[], int] | None = None,
+        bridge_enable: Callable[[bool], None] | None = None,
+    ) -> None:
+        self.motor_volts = motor_volts
+        self.current_sense_v = current_sense_v
+        self.pot_v = pot_v
+        self.encoder_edges = encoder_edges
+        #: the H-bridge enable line (high: the bridge drives the terminals; low, also at reset:
+        #: the transistors are off, the terminals float)
+        self.bridge_enable = bridge_enable
 
 
 def idle_pins(config: DriveConfig) -> DrivePins:
