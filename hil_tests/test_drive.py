@@ -231,6 +231,45 @@ def test_torque_step_settles_within_a_few_loop_ticks(make_bench):
     assert rig.max_abs_current_a < 1.15 * target_a  # no wild overshoot
 
 
+def contact_after_free_travel(angle_rad: float, speed_rad_s: float) -> float:
+    """Free travel for 0.02 rad, then a compliant, damped contact that stops the rotor within
+    a few milliseconds, as an object does when the fingers reach it."""
+    squeeze = angle_rad - 0.02
+    return -1.5 * squeeze - 0.01 * speed_rad_s if squeeze > 0.0 else 0.0
+
+
+def test_the_current_stays_at_the_torque_limit_while_a_contact_stops_the_motor(make_bench):
+    # at speed the PI's integral carries back-EMF the lagging Kalman speed misses; the contact
+    # takes it away within milliseconds. The foldback takes a measured excess beyond the limit
+    # and its noise band out at the next tick, so it lasts a few ticks, not the integral's time
+    # (without the foldback: 19 ms beyond the band, 12 % over the limit)
+    bench = make_bench("squeeze", contact_after_free_travel)
+    bench.supervisor.sdo_write(0x6072, 0, "H", 300)  # max torque, before enabling
+    rig, config = bench.rig, bench.config
+    samples: list[tuple[float, float]] = []
+    task = bench.kernel.every(
+        PLANT_DT_S,
+        lambda: samples.append((rig.motor.state.current_a, rig.motor.state.speed_rad_s)),
+        name="probe",
+    )
+    bench.supervisor.enable(1000)
+    bench.kernel.run_for(0.15)
+    task.stop()
+    limit_a = 0.3 * config.rated_current_a
+    above_a = limit_a + config.current_limit_band_sigmas * config.current_noise_a
+    currents = [current for current, _ in samples]
+    speeds = [speed for _, speed in samples]
+    assert max(speeds) > 10.0 and abs(speeds[-1]) < 0.1  # it ran, then the contact held it
+    assert sum(currents[-200:]) / 200 == pytest.approx(limit_a, rel=0.02)
+    longest = run = 0
+    for current in currents:
+        run = run + 1 if current > above_a else 0
+        longest = max(longest, run)
+    assert longest * PLANT_DT_S <= 0.005
+    still = max(k for k, speed in enumerate(speeds) if abs(speed) > 0.5)
+    assert max(currents[still:]) <= above_a  # once the rotor is still, the limit and its band
+
+
 def test_free_rotor_accelerates_as_torque_over_inertia_and_the_kalman_speed_follows(make_bench):
     bench = make_bench("left", viscous_load)
     bench.supervisor.enable(100)  # 0.06 N m, on since the SYNC after the command

@@ -6,6 +6,8 @@ OPERATIONAL that only its heartbeat shows within the heartbeat consumer time."""
 
 from __future__ import annotations
 
+import math
+
 import can
 import pytest
 
@@ -25,6 +27,7 @@ INTERNAL_LIMIT = 0x0800  # CiA 402 statusword bit 11
 SPOOF_RPDO = "spoof:can0:id=0x201:after=0x201:data=0F00E803"  # enable operation, +1000 per mille
 NMT_STOP_ALL = "spoof:can0:id=0x000:after=0x080:data=0200:count=1"
 WATCH_S = 0.6
+SAMPLE_S = 0.0005  # the drive's fast tick
 
 
 class Bench:
@@ -37,7 +40,8 @@ class Bench:
         self.kernel = self.world.kernel
         apply_faults(self.scenario, faults)
         self.torques: list[tuple[float, float]] = []
-        self.kernel.every(0.0005, self._sample, name="test-torque")
+        self.speeds: list[tuple[float, float]] = []
+        self.kernel.every(SAMPLE_S, self._sample, name="test-torque")
         self.spoofed_s: list[float] = []
         self.scenario.wire.add_tap(self._tap)
 
@@ -45,6 +49,7 @@ class Bench:
         motor = self.scenario.plant.mechanics.squeeze_motor
         torque = motor.params.torque_constant_nm_a * motor.state.current_a
         self.torques.append((self.kernel.now_s, torque))
+        self.speeds.append((self.kernel.now_s, motor.state.speed_rad_s))
 
     def _tap(self, event) -> None:
         if event.sender.startswith("spoofer") and event.frame is not None:
@@ -71,6 +76,36 @@ class Bench:
     def drive_limit_nm(self) -> float:
         drive = self.scenario.drives["squeeze"].app
         return drive.device.od.get(MAX_TORQUE, 0) * drive.config.rated_torque_nm / 1000.0
+
+    def limit_band_nm(self) -> float:
+        """The drive's current limit acts on a measured current beyond the limit by this band
+        (2 sigma of its sensor's noise), in torque."""
+        config = self.scenario.drives["squeeze"].app.config
+        band_a = config.current_limit_band_sigmas * config.current_noise_a
+        return band_a * config.torque_constant_nm_a
+
+    def one_tick_rise_nm(self, since_s: float) -> float:
+        """The largest rise of the torque in one fast tick that no loop sampling the current
+        can see coming: the back-EMF drop of the largest fall of the closing speed between two
+        samples since `since_s`, Kt (1 - a) Ke dw / R, a = exp(-T R / L) (the plant's motor)."""
+        p = self.scenario.plant.mechanics.squeeze_motor.params
+        period_s = self.scenario.drives["squeeze"].app.config.fast_period_s
+        settle = -math.expm1(-period_s * p.resistance_ohm / p.inductance_h)
+        w = [speed for at_s, speed in self.speeds if at_s >= since_s]
+        fall = max(a - b for a, b in zip(w, w[1:], strict=False))
+        return p.torque_constant_nm_a * settle * p.back_emf_v_s_rad * fall / p.resistance_ohm
+
+    def longest_excess_s(self, above_nm: float, since_s: float) -> float:
+        """The longest run of consecutive torque samples above `above_nm` since `since_s`."""
+        longest = 0.0
+        start_s: float | None = None
+        for at_s, torque in self.torques:
+            if at_s >= since_s and torque > above_nm:
+                start_s = at_s if start_s is None else start_s
+                longest = max(longest, at_s - start_s + SAMPLE_S)
+            else:
+                start_s = None
+        return longest
 
     def close(self) -> None:
         self.scenario.close()
@@ -112,15 +147,22 @@ def test_a_spoofed_rpdo_is_reported_within_two_sync_periods_and_held_at_the_driv
     # the spoofer asks for the rated 1.4 N m; the drive holds its own limit (0.40 N m) and says
     # so (statusword bit 11, internal limit active). The mean over the last 0.2 s sits at it
     # (the drive regulates the current it measures: the truth is within 1 %, its sensor's
-    # noise); settled, the ripple stays within 5 %; the current loop's step response to the
-    # jump from the firm grasp's 0.12 N m overshoots by at most 15 % for about 15 ms
+    # noise). The true torque never passes the limit by more than the drive's limit band (its
+    # sensor's noise) plus the one-tick rise of the largest back-EMF step: on the jump from the
+    # firm grasp's 0.12 N m the contact compresses and the motor stops within ~10 ms, its speed
+    # changing in the plant's 2 ms mechanism steps; once still, only the band
     limit_nm = b.drive_limit_nm()
     assert b.scenario.supervisor.app.master.drives[SQUEEZE_NODE].statusword & INTERNAL_LIMIT
     late = [t for at_s, t in b.torques if at_s > firm_s + WATCH_S - 0.2]
     assert sum(late) / len(late) == pytest.approx(limit_nm, rel=0.01)
     settled = [t for at_s, t in b.torques if at_s > firm_s + 0.1]
-    assert max(settled) <= 1.05 * limit_nm
-    assert max(t for _, t in b.torques) <= 1.15 * limit_nm
+    assert max(settled) <= limit_nm + b.limit_band_nm()
+    bound_nm = limit_nm + b.limit_band_nm() + b.one_tick_rise_nm(since_s=firm_s)
+    assert max(t for _, t in b.torques) <= bound_nm
+    # an excess beyond the band is taken out at the next tick that measures it: each lasts
+    # until then, or until the next mechanism step (2 ms) that makes another (without the
+    # foldback, one lasted 11.5 ms)
+    assert b.longest_excess_s(limit_nm + b.limit_band_nm(), firm_s) <= 0.0025
     # every spoofed frame is counted (the last may still wait in the FIFO for the next cycle)
     counted = b.scenario.supervisor.app.guard.foreign_frames
     assert len(b.spoofed_s) - 1 <= counted <= len(b.spoofed_s)

@@ -13,9 +13,10 @@ Tasks (declared here, ODrive style, each stage in a fixed order):
         heartbeats), produce the heartbeat, watch the supervisor's.
 
 Torque is commanded in per mille of rated torque (0x6071): i_ref = tq/1000 * tau_rated / Kt,
-limited by 0x6072 whoever writes 0x6071 (SDO or RPDO, the master or a spoofer); 0x6072 itself
-is refused (SDO abort 0x08000022) while OPERATION ENABLED. Mode 10 (cyclic synchronous torque)
-takes the target as it is, applied at SYNC through the synchronous RPDO1; mode 4 (profile
+limited by 0x6072 whoever writes 0x6071 (SDO or RPDO, the master or a spoofer), and the
+measured current held to that limit by the current loop's foldback (current_loop.py); 0x6072
+itself is refused (SDO abort 0x08000022) while OPERATION ENABLED. Mode 10 (cyclic synchronous
+torque) takes the target as it is, applied at SYNC through the synchronous RPDO1; mode 4 (profile
 torque) applies an RPDO at once and ramps the demand at the torque slope 0x6087. The fast
 loop touches no dictionary entry: SDO/PDO writes land in cached fields through write hooks, and
 the values TPDOs carry are published at each SYNC (and continuously while not OPERATIONAL, so
@@ -236,6 +237,7 @@ class DriveApp:
         self._mode = int(od.get(MODES_OF_OPERATION))
         od.set(MODES_DISPLAY, 0, self._mode)
         self._max_permille = float(od.get(MAX_TORQUE))
+        self.loop.limit_a = self._max_permille * self._a_per_permille
         self._write_slope(od.get(TORQUE_SLOPE))
         self._e_status = od.entry(STATUSWORD, 0)
         self._e_torque = od.entry(TORQUE_ACTUAL, 0)
@@ -290,6 +292,7 @@ class DriveApp:
 
     def _update_target(self) -> None:
         limit = self._max_permille
+        self.loop.limit_a = limit * self._a_per_permille
         permille = min(limit, max(-limit, self._target_permille))
         self._limited = permille != self._target_permille
         self._target_a = permille * self._a_per_permille

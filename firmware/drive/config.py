@@ -47,6 +47,7 @@ class DriveConfig:
     encoder_shortfall_windows: int
     pot_noise_window_samples: int
     pot_noise_hits: int
+    current_limit_band_sigmas: float
     # instance
     node_id: int
     serial_number: int
@@ -59,6 +60,7 @@ class DriveConfig:
     rated_torque_nm: float
     current_sense_gain_v_per_a: float
     current_sense_offset_v: float
+    current_noise_a: float
     kp_v_per_a: float
     ki_v_per_a_s: float
     over_current_a: float
@@ -113,6 +115,10 @@ class DriveConfig:
             )
         if not self.pot_noise_step_v > 0:
             raise DriveConfigError(f"{where}: pot_noise_step_v must be > 0")
+        if not (self.current_noise_a >= 0 and self.current_limit_band_sigmas >= 0):
+            raise DriveConfigError(
+                f"{where}: current_noise_a and current_limit_band_sigmas must be >= 0"
+            )
         if not self.current_sense_gain_v_per_a != 0:
             raise DriveConfigError(f"{where}: current_sense_gain_v_per_a must not be 0")
 
