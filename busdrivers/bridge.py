@@ -11,7 +11,8 @@ come back is taken as that echo and dropped.
 
 Paced in real time, the kernel runs a slice ahead of the wall clock; a frame for the external bus
 then waits in a sender thread until the wall reaches its end-of-frame instant
-(`RealtimePacer.wall_of`), so the outside sees frames at their own times, not per slice.
+(`RealtimePacer.wall_of`; the last `SPIN_S` spun, the pacer told the instant so that it does
+not hold the interpreter then), so the outside sees frames at their own times, not per slice.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import can
 
 from canbench.plant.can.controller import CanController
 from canbench.plant.can.wire import CanWire, WireEvent, WireEventKind
+from canbench.plant.realtime import SPIN_S, spin_until
 
 READ_TIMEOUT_S = 0.05
 #: python-can buses that receive their own transmissions
@@ -82,7 +84,10 @@ class WireBridge:
             with self._echo_lock:
                 self._echoes[_fingerprint(event.msg)] += 1
         pacer = getattr(self.world, "pacer", None)
-        due = pacer.wall_of(event.end_ns) if pacer is not None and pacer.pacing else 0.0
+        due = 0.0
+        if pacer is not None and pacer.pacing:
+            due = pacer.wall_of(event.end_ns)
+            pacer.note_release(due)
         with self._outbox_ready:
             if not self._outbox and due <= time.perf_counter():
                 self._send(event.msg)  # due already (or not paced): now, in order
@@ -98,19 +103,24 @@ class WireBridge:
             self.send_errors += 1  # the external side is gone or full: count, keep the bench up
 
     def _send_due(self) -> None:
-        """Send each queued frame when the wall clock reaches its end of frame, in order."""
-        with self._outbox_ready:
-            while not self._stop.is_set() or self._outbox:
+        """Send each queued frame when the wall clock reaches its end of frame, in order:
+        asleep until `SPIN_S` before it, the rest spun outside the lock (the tap needs it)."""
+        while True:
+            with self._outbox_ready:
                 if not self._outbox:
+                    if self._stop.is_set():
+                        return
                     self._outbox_ready.wait(READ_TIMEOUT_S)
                     continue
-                due, msg = self._outbox[0]
-                wait = due - time.perf_counter()
+                due = self._outbox[0][0]
+                wait = due - SPIN_S - time.perf_counter()
                 if wait > 0 and not self._stop.is_set():
                     self._outbox_ready.wait(wait)
                     continue
-                self._outbox.popleft()
-                self._send(msg)
+            if not self._stop.is_set():
+                spin_until(due)
+            with self._outbox_ready:  # the head is still ours: only this thread pops
+                self._send(self._outbox.popleft()[1])
 
     def _read(self) -> None:
         while not self._stop.is_set():

@@ -38,6 +38,7 @@ from canbench.plant.can.controller import CanController, acceptance_filters
 from canbench.plant.can.fault_confinement import ErrorState
 from canbench.plant.can.message import Frame, as_message
 from canbench.plant.kernel import MAX_TIME_NS, NS_PER_S
+from canbench.plant.realtime import SPIN_S, spin_until
 from canbench.plant.world import World
 
 DEFAULT_RX_QUEUE_SIZE = 65_536
@@ -115,6 +116,9 @@ class CanbenchBus(BusABC):
         self.rx_overruns = 0
         self._arrived = threading.Condition()
         self._waiters = 0
+        #: a thread has waited on the wall clock for this bus's frames (paced, outside the
+        #: kernel): the pacer is told when each frame is released
+        self._read_outside = False
         self.controller.add_rx_handler(self._on_frame)
         with self.kernel.lock:
             self.wire.attach(self.controller)
@@ -143,8 +147,13 @@ class CanbenchBus(BusABC):
             self.rx_overruns += 1  # SocketCAN drops on a full receive buffer and counts it
             return
         pacer = self.world.pacer
+        due = 0.0
+        if pacer is not None and pacer.pacing:
+            due = pacer.wall_of(self.kernel.now_ns)
+            if self._read_outside:
+                pacer.note_release(due)
         # _due first: a reader on another thread that sees a frame in _rx finds its due time
-        self._due.append(pacer.wall_of(self.kernel.now_ns) if pacer and pacer.pacing else 0.0)
+        self._due.append(due)
         self._rx.append(as_message(frame))  # each bus its own Message: its user may change it
         if self._waiters:
             with self._arrived:
@@ -219,8 +228,10 @@ class CanbenchBus(BusABC):
         return self._pop() if self._rx else None
 
     def _wait_wall(self, timeout: float | None) -> can.Message | None:
-        """Real time: another thread paces the kernel; wait for the frame on the wall clock."""
+        """Real time: another thread paces the kernel; wait for the frame on the wall clock,
+        asleep until `SPIN_S` before its end-of-frame instant, spinning the rest."""
         pacer = self.world.pacer
+        self._read_outside = True
         wall_timeout = None if timeout is None or pacer is None else timeout / pacer.rate
         deadline = None if wall_timeout is None else time.perf_counter() + wall_timeout
         with self._arrived:
@@ -230,13 +241,20 @@ class CanbenchBus(BusABC):
                     now = time.perf_counter()
                     if deadline is not None and now >= deadline:
                         break
-                    # wake at the oldest frame's end of frame, a new frame, or the deadline
-                    wait = self._due[0] - now if self._rx else None
+                    # wake SPIN_S before the oldest frame's end of frame, at a new frame, or
+                    # at the deadline
+                    wait = self._due[0] - SPIN_S - now if self._rx else None
+                    if wait is not None and wait <= 0.0:
+                        break  # spin the rest, outside the lock (the pacer's frames use it)
                     if deadline is not None:
                         wait = deadline - now if wait is None else min(wait, deadline - now)
                     self._arrived.wait(wait)
             finally:
                 self._waiters -= 1
+        if self._rx and not self._ready():
+            due = self._due[0]
+            if deadline is None or due <= deadline:
+                spin_until(due)
         return self._pop() if self._rx and self._ready() else None
 
     def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:

@@ -10,6 +10,7 @@ import can
 
 from canbench.busdrivers.bridge import WireBridge
 from canbench.busdrivers.interface import CanbenchBus
+from canbench.plant import realtime
 from canbench.plant.kernel import NS_PER_S
 from canbench.plant.realtime import RealtimePacer
 from canbench.plant.world import World
@@ -97,3 +98,56 @@ def test_without_pacing_a_reader_gets_frames_in_virtual_time():
     finally:
         sender.shutdown()
         reader.shutdown()
+
+
+class FakeWall:
+    """A wall clock that moves only when the pacer waits or an event costs time: the pacer's
+    schedule is then exact, with no scheduler in the way."""
+
+    EVENT_COST_S = 2e-5
+
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def perf_counter(self) -> float:
+        return self.now
+
+    def wait(self, seconds: float) -> bool:
+        self.now += max(seconds, 0.0)
+        return False
+
+    def is_set(self) -> bool:
+        return False
+
+
+def test_the_pacer_computes_ahead_and_pauses_around_each_release(monkeypatch):
+    wall = FakeWall()
+    monkeypatch.setattr(realtime, "time", wall)
+    world = World(seed=0)
+    pacer = RealtimePacer(world.kernel, 1.0, slice_s=0.005)
+    pacer._stop = wall  # its waits move the fake wall
+    events: list[tuple[int, float]] = []  # (virtual ns, wall instant it ran)
+    releases: list[tuple[int, float]] = []
+
+    def frame_for_outside() -> None:  # as a bus read from outside does for each frame
+        wall.now += FakeWall.EVENT_COST_S
+        events.append((world.kernel.now_ns, wall.now))
+        due = pacer.wall_of(world.kernel.now_ns)
+        releases.append((world.kernel.now_ns, due))
+        pacer.note_release(due)
+
+    def busy() -> None:  # other work of the bench, every 0.1 ms
+        wall.now += FakeWall.EVENT_COST_S
+        events.append((world.kernel.now_ns, wall.now))
+
+    world.kernel.every(0.001, frame_for_outside, name="frame")
+    world.kernel.every(0.0001, busy, name="busy")
+    report = pacer.run_for(0.05)
+    assert report.late_slices == 0
+    paced = [(t_ns, at) for t_ns, at in events if t_ns > pacer.slice_ns]  # after the boot
+    # every event is computed before the wall reaches its instant (a slice starts LEAD_S early)
+    assert all(at <= pacer.wall_of(t_ns) for t_ns, at in paced)
+    # and none runs while a reader takes a frame: from YIELD_S before until RELEASE_S after
+    for release in [due for t_ns, due in releases if t_ns > pacer.slice_ns]:
+        window = (release - realtime.YIELD_S + FakeWall.EVENT_COST_S, release + realtime.RELEASE_S)
+        assert not [at for _, at in paced if window[0] < at < window[1]]

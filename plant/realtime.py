@@ -11,16 +11,44 @@ slice: `wall_of(t_ns)` maps a virtual instant to the wall (`time.perf_counter()`
 stands for, and python-can readers (`CanbenchBus.recv` outside the kernel's events) and bridges
 hold each frame until the wall reaches its end-of-frame instant. The mapping is anchored after
 the first slice, so the boot (the first events build state, parse EDS files) is not lateness.
+
+Where the precision of a release goes, and what keeps it:
+- a slice's first frames would be computed after their instant if the slice started at it:
+  each slice starts `LEAD_S` before its first instant (so the wall trails the virtual clock by
+  that much more, and a frame from outside lands that much later in virtual time);
+- a timed wait wakes 50-150 us late (timer slack, the scheduler): a reader sleeps to `SPIN_S`
+  before the instant and spins the rest (`spin_until`, the GIL held for at most that long);
+- a reader woken while the pacer computes waits for the GIL (up to the interpreter's switch
+  interval, 5 ms): readers tell the pacer their release instants (`note_release`), and the
+  pacer pauses its slice from `YIELD_S` before each until `RELEASE_S` after it, as long as it
+  stays ahead of the wall by the pause.
 """
 
 from __future__ import annotations
 
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
 from canbench.plant.kernel import NS_PER_S, Kernel, KernelError
+
+#: a slice starts this long before its first instant: the pacer's own wake-up (~0.1 ms) and
+#: its first events (assumed: measured 0.2 ms for a 1 kHz frame's slice, loaded machine)
+LEAD_S = 5e-4
+#: the last stretch before a release is spun, not slept: a timed wait wakes 50-150 us late
+SPIN_S = 1.5e-4
+#: the pacer pauses from this long before a release (a reader's spin and its wake-up) ...
+YIELD_S = 3e-4
+#: ... until this long after it (the reader takes the GIL and the frame)
+RELEASE_S = 1e-4
+
+
+def spin_until(wall: float) -> None:
+    """Busy-wait until `time.perf_counter()` reaches `wall`; called within `SPIN_S` of it."""
+    while time.perf_counter() < wall:
+        pass
 
 
 @dataclass(frozen=True, slots=True)
@@ -54,6 +82,8 @@ class RealtimePacer:
         self.on_slice: Callable[[], None] | None = None
         self._anchor_ns = 0
         self._anchor_wall = 0.0
+        #: wall instants at which readers outside the kernel take a frame, oldest first
+        self._releases: deque[float] = deque()
         #: True while `run_for` paces: `wall_of` is meaningful
         self.pacing = False
 
@@ -64,33 +94,63 @@ class RealtimePacer:
     def _anchor(self, time_ns: int, wall: float) -> None:
         self._anchor_ns, self._anchor_wall = time_ns, wall
 
+    def note_release(self, wall: float) -> None:
+        """A reader outside the kernel takes a frame at `wall` (called from a kernel event, so
+        from the pacer's thread): the pacer does not compute across that instant."""
+        releases = self._releases
+        if not releases or wall > releases[-1]:
+            releases.append(wall)
+
+    def _release_near(self) -> bool:
+        """The kernel's stop predicate while pacing: a release is within `YIELD_S`."""
+        releases = self._releases
+        if not releases:
+            return False
+        now = time.perf_counter()
+        while releases and releases[0] + RELEASE_S <= now:
+            releases.popleft()
+        return bool(releases) and releases[0] - now <= YIELD_S
+
+    def _run_slice(self, target_ns: int) -> None:
+        """Run the kernel to `target_ns`, paused around the releases due meanwhile."""
+        kernel = self.kernel
+        while kernel.run_until_ns(target_ns, self._release_near):
+            release = self._releases.popleft()
+            now = time.perf_counter()
+            pause = release + RELEASE_S - now
+            if pause > 0 and self.wall_of(kernel.now_ns) - now > pause:
+                self._stop.wait(pause)  # ahead of the wall by more than the pause: yield
+
     # -- blocking use -------------------------------------------------------------------------
     def run_for(self, seconds: float) -> PacingReport:
         """Pace the kernel for `seconds` of virtual time (or until `stop()`), then report."""
         start_ns = self.kernel.now_ns
         end_ns = start_ns + round(seconds * NS_PER_S)
         wall_start = time.perf_counter()
-        self._anchor(start_ns, wall_start)
+        self._anchor(start_ns, wall_start + LEAD_S)
+        self._releases.clear()
         self.pacing = True
         max_late = 0.0
         late = slices = 0
         try:
             while not self._stop.is_set() and self.kernel.now_ns < end_ns:
                 target_ns = min(self.kernel.now_ns + self.slice_ns, end_ns)
-                self.kernel.run_until_ns(target_ns)
+                self._run_slice(target_ns)
                 slices += 1
                 if slices == 1:  # the boot: the wall clock starts when it is done
-                    self._anchor(target_ns, time.perf_counter())
+                    self._anchor(target_ns, time.perf_counter() + LEAD_S)
+                    self._releases.clear()  # the boot's frames: due at once on the new anchor
                 if self.on_slice is not None:
                     self.on_slice()
-                lag = time.perf_counter() - self.wall_of(target_ns)
-                if lag <= 0:
-                    self._stop.wait(-lag)
-                elif slices > 1:
+                ahead = self.wall_of(target_ns) - time.perf_counter()
+                if ahead > LEAD_S:
+                    self._stop.wait(ahead - LEAD_S)  # the next slice starts LEAD_S early
+                elif ahead < 0 and slices > 1:
                     late += 1
-                    max_late = max(max_late, lag)
+                    max_late = max(max_late, -ahead)
         finally:
             self.pacing = False
+            self._releases.clear()
         self._report = PacingReport(
             virtual_s=(self.kernel.now_ns - start_ns) / NS_PER_S,
             wall_s=time.perf_counter() - wall_start,

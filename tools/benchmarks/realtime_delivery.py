@@ -94,7 +94,9 @@ def run(seconds: float, slice_s: float, skip: int) -> dict[str, dict[str, Any]]:
         for reader in readers.values():
             reader.start()
         ref_task = ref_tx.send_periodic(frame, PERIOD_S)
+        cpu_start_s = time.process_time()
         time.sleep(seconds)
+        cpu_s = time.process_time() - cpu_start_s
         ref_task.stop()
         report = pacer.stop()
         for reader in readers.values():
@@ -109,7 +111,11 @@ def run(seconds: float, slice_s: float, skip: int) -> dict[str, dict[str, Any]]:
         for name, reader in readers.items()
     }
     if report is not None:
-        results["pacer"] = {"late_slices": report.late_slices, "slices": report.slices}
+        results["pacer"] = {
+            "late_slices": report.late_slices,
+            "slices": report.slices,
+            "process_cpu_percent": 100.0 * cpu_s / seconds,  # all threads, python-can's too
+        }
     return results
 
 
