@@ -224,3 +224,22 @@ def test_edge_roll_runs_cleanly_at_each_end_of_its_ranges(setting):
         assert result["distance_with_object_m"] == pytest.approx(params["distance_m"], abs=0.01)
     else:
         assert result["lost_reason"] and result["lost_at_distance_m"] is not None
+
+
+def _whole_arm_ends() -> list[dict]:
+    """Every number parameter of whole-arm at its minimum and its maximum, one at a time."""
+    ends = []
+    for p in load_scenario("whole-arm").parameters:
+        if p.numeric and p.choices is None:
+            ends += [{p.name: p.minimum}, {p.name: p.maximum}]
+    return [dict(t) for t in dict.fromkeys(tuple(e.items()) for e in ends)]  # x: one point
+
+
+@pytest.mark.parametrize("setting", _whole_arm_ends(), ids=lambda s: ",".join(map(str, s.items())))
+def test_whole_arm_grasps_at_each_end_of_its_ranges(setting):
+    """At each end the two-arm bench plans, squeezes until the arms stop on the object and
+    holds it, every module accepting every frame."""
+    result = run_scenario(RunOptions("whole-arm", duration_s=10.0, params=setting))["result"]
+    assert result["planned"] and result["termination"].startswith("stopped moving")
+    assert result["object_held"] and result["modules_dropped"] == []
+    assert set(result["rejected_frames"].values()) == {0}

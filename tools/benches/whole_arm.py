@@ -74,28 +74,35 @@ class WholeArmScenario(Scenario):
     description = "CKBot arms preshape a cage around a polygon and squeeze it (position control)"
     parameters = (
         Parameter("layout", "two_arms", "module layout", choices=LAYOUTS),
+        # the declared ranges are where the two-arm hexagon grasp holds, each end tested
+        # (test_input_validation.py). command_rate_hz: at 1 Hz the squeeze has not ended in
+        # the 10 s default; at 500 Hz the wire saturates (peak load 0.94) and the grasp still
+        # holds; at 1000 Hz the heartbeats starve and the cluster drops modules
         Parameter(
-            "command_rate_hz", 50.0, "planner command rate per module", minimum=1.0, maximum=2000
+            "command_rate_hz", 50.0, "planner command rate per module", minimum=10.0, maximum=500
         ),
         MODULE_FIRMWARE_PARAMETER,
         Parameter(
             "object", "hexagon", "the object (random: seeded by the run)", choices=OBJECT_KINDS
         ),
+        # object_x_mm: off the arms' mid-line by 1, 2, 5, 10 ... 60 mm the planner finds no
+        # approach to the cage ("out of reach or collides"): 0 until it does
         Parameter(
             "object_x_mm",
             None,
             "object centre x (unset: the layout's)",
             kind=float,
-            minimum=-60.0,
-            maximum=60.0,
+            minimum=0.0,
+            maximum=0.0,
         ),
+        # object_y_mm: +-60 mm fails to plan the same way; +-40 mm plans and holds
         Parameter(
             "object_y_mm",
             None,
             "object centre y (unset: the layout's)",
             kind=float,
-            minimum=-60.0,
-            maximum=60.0,
+            minimum=-40.0,
+            maximum=40.0,
         ),
         Parameter(
             "object_angle_deg",
