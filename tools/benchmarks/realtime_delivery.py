@@ -64,6 +64,7 @@ def figures(reader: Reader, skip: int, pacer: RealtimePacer | None) -> dict[str,
     if pacer is not None:
         due = np.array([pacer.wall_of(round(ts * NS_PER_S)) for ts in rows[:, 1]])
         latency = rows[:, 0] - due
+        out["latency_p50_ms"] = float(np.median(latency)) * 1e3
         out["latency_p99_ms"] = p99(latency) * 1e3
         out["latency_max_ms"] = float(np.max(latency)) * 1e3
         out["early_frames"] = int(np.sum(latency < 0))
