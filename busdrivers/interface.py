@@ -37,6 +37,7 @@ from canbench.busdrivers.registry import active_world
 from canbench.plant.can.controller import CanController, acceptance_filters
 from canbench.plant.can.fault_confinement import ErrorState
 from canbench.plant.can.message import Frame, as_message
+from canbench.plant.faultable import FaultOption
 from canbench.plant.kernel import MAX_TIME_NS, NS_PER_S
 from canbench.plant.realtime import SPIN_S, spin_until
 from canbench.plant.world import World
@@ -303,6 +304,16 @@ class CanbenchBus(BusABC):
     def _check_open(self) -> None:
         if self._is_shutdown:
             raise can.CanOperationError(f"{self.channel}: the bus has been shut down")
+
+    # -- faults: the host adapter's own CAN controller fails (`Faultable`) ------------------
+    def check_fault(self, kind: str, **options: FaultOption) -> None:
+        self.controller.check_fault(kind, **options)
+
+    def inject_fault(self, kind: str, **options: FaultOption) -> str:
+        return self.controller.inject_fault(kind, **options)
+
+    def remove_fault(self, kind: str, **options: FaultOption) -> str:
+        return self.controller.remove_fault(kind, **options)
 
     def shutdown(self) -> None:
         if self._is_shutdown:

@@ -27,7 +27,6 @@ from canbench.firmware.ckbot.protocol import (
     sdo_download_request,
     sdo_upload_request,
 )
-from canbench.plant.ckbot.potentiometer import PotFault
 from canbench.plant.ckbot.servo_module import ServoModule, load_servo_params
 from canbench.plant.ckbot.wheel_module import WheelModule, load_wheel_params
 from canbench.plant.kernel import PRIORITY_PLANT
@@ -110,9 +109,7 @@ def play(firmware: str) -> list[can.Message]:
         wheel.step(PLANT_DT_S)
 
     kernel.every(PLANT_DT_S, step, name="plants", priority=PRIORITY_PLANT)
-    kernel.call_at(
-        round(POT_FAULT_AT_S * 1e9), lambda: servo.potentiometer.set_fault(PotFault.OPEN_CIRCUIT)
-    )
+    kernel.call_at(round(POT_FAULT_AT_S * 1e9), lambda: servo.potentiometer.inject_fault("open"))
     bus = CanbenchBus("ckbot", world=world, node_name="host")
     frames: list[can.Message] = []
 

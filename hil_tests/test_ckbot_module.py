@@ -38,7 +38,6 @@ from canbench.firmware.ckbot.protocol import (
     sdo_download_request,
     sdo_upload_request,
 )
-from canbench.plant.ckbot.potentiometer import PotFault
 from canbench.plant.ckbot.servo_module import ServoModule, load_servo_params
 from canbench.plant.ckbot.wheel_module import WheelModule, load_wheel_params
 from canbench.plant.kernel import PRIORITY_PLANT
@@ -314,13 +313,13 @@ def test_command_length_errors_raise_their_emcy_and_the_next_good_command_resets
 
 @pytest.mark.parametrize(
     ("fault", "flag", "detail"),
-    [(PotFault.OPEN_CIRCUIT, ErrorFlag.POT_OPEN, 1), (PotFault.NOISY, ErrorFlag.POT_NOISY, 2)],
+    [("open", ErrorFlag.POT_OPEN, 1), ("noisy", ErrorFlag.POT_NOISY, 2)],
 )
 def test_pot_fault_is_reported_and_never_becomes_torque(rig, fault, flag, detail):
     rig.cluster.set_pos(SERVO_ID, 40.0)
     rig.run(1.0)
     fault_at_s = rig.world.kernel.now_s
-    rig.servo.potentiometer.set_fault(fault)
+    rig.servo.potentiometer.inject_fault(fault)
     frames = rig.collect(1.2)
     emcy = [m for m in frames if m.arbitration_id == EMCY_BASE + SERVO_ID]
     code, register, data = EMCY.unpack(bytes(emcy[0].data))
@@ -333,7 +332,7 @@ def test_pot_fault_is_reported_and_never_becomes_torque(rig, fault, flag, detail
     loop_s = rig.app.params.module.loop_period_s
     powered = [d for t, d, on in rig.duties if t > fault_at_s + loop_s and on]
     limit_duty = rig.app.position.torque_limit_nm / rig.app.params.servo.stall_torque_nm
-    if fault is PotFault.OPEN_CIRCUIT:
+    if fault == "open":
         assert powered == []
     else:
         assert len(powered) * PLANT_DT_S <= loop_s + 1e-9
@@ -347,7 +346,7 @@ def test_pot_fault_is_reported_and_never_becomes_torque(rig, fault, flag, detail
     with pytest.raises(SdoAbortError, match="present device state"):
         rig.cluster.get_pos(SERVO_ID)
     # repaired and cleared: the module works again and says so
-    rig.servo.potentiometer.set_fault(PotFault.NONE)
+    rig.servo.potentiometer.remove_fault(fault)
     rig.cluster.sdo_write(SERVO_ID, 0x1070, 0, b"\x00")
     rig.run(0.05)
     codes = [code for _t, code, _detail in rig.cluster.modules[SERVO_ID].emcy]

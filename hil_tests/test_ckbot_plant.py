@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from canbench.plant.ckbot.gearmotor import DriveCommandError
-from canbench.plant.ckbot.potentiometer import PotFault
 from canbench.plant.ckbot.servo_module import ServoModule, load_servo_params
 from canbench.plant.ckbot.wheel_module import WheelModule, load_wheel_params
 
@@ -145,11 +144,11 @@ def test_implicit_step_is_stable_at_coarse_dt() -> None:
 
 def test_pot_fault_hooks() -> None:
     module = make_servo(0.3)
-    module.potentiometer.set_fault(PotFault.OPEN_CIRCUIT)
+    module.potentiometer.inject_fault("open")
     assert module.pot_voltage_v() == PARAMS.potentiometer.open_circuit_v
-    module.potentiometer.set_fault(PotFault.NOISY)
+    module.potentiometer.inject_fault("noisy")
     noisy = np.std([module.pot_voltage_v() for _ in range(500)])
-    module.potentiometer.set_fault(PotFault.NONE)
+    module.potentiometer.remove_fault("noisy")
     clean = np.std([module.pot_voltage_v() for _ in range(500)])
     assert noisy > 10 * clean
 

@@ -24,9 +24,9 @@ from canbench.plant.gripper.config import load_gripper_config
 from canbench.plant.kernel import PRIORITY_PLANT
 from canbench.plant.motors.dc_motor import DcMotor
 from canbench.plant.motors.params import load_amplifier_params, load_motor_params
-from canbench.plant.sensors.current_sensor import CurrentSensor, CurrentSensorFault
-from canbench.plant.sensors.encoder import EncoderFault, QuadratureEncoder
-from canbench.plant.sensors.potentiometer import Potentiometer, PotFault
+from canbench.plant.sensors.current_sensor import CurrentSensor
+from canbench.plant.sensors.encoder import QuadratureEncoder
+from canbench.plant.sensors.potentiometer import Potentiometer
 from canbench.plant.world import World
 
 PLANT_DT_S = 1e-4
@@ -349,7 +349,7 @@ def test_pot_open_circuit_is_reported_and_the_torque_stays_tame(make_bench):
     rig = bench.rig
     rig.max_abs_current_a = 0.0
     injected_s = bench.kernel.now_s
-    rig.pot.inject_fault(PotFault.OPEN_CIRCUIT)
+    rig.pot.inject_fault("open")
     assert bench.kernel.run_until(lambda: bench.app.state is State.FAULT, 0.1)
     assert bench.kernel.now_s - injected_s <= bench.config.pot_fault_debounce_s + 0.01
     bench.kernel.run_for(0.002)  # the EMCY on the wire
@@ -368,7 +368,7 @@ def test_a_noisy_pot_is_reported_before_the_noise_becomes_torque(make_bench, sig
     rig, config = bench.rig, bench.config
     rig.max_abs_current_a = 0.0
     injected_s = bench.kernel.now_s
-    rig.pot.inject_fault(PotFault.EXTRA_NOISE, sigma_v=sigma_v)
+    rig.pot.inject_fault("noisy", sigma_v=sigma_v)
     assert bench.kernel.run_until(lambda: bench.app.faults, 0.2)
     detecting_peak_a = rig.max_abs_current_a
     assert bench.kernel.run_until(lambda: bench.app.state is State.FAULT, 0.01)
@@ -424,7 +424,7 @@ def test_a_disconnected_encoder_is_caught_by_the_back_emf_rule(make_bench):
     bench.kernel.run_for(0.2)
     assert bench.rig.motor.state.speed_rad_s > 10.0
     injected_s = bench.kernel.now_s
-    bench.rig.encoder.inject_fault(EncoderFault.DISCONNECTED)
+    bench.rig.encoder.inject_fault("disconnect")
     assert bench.kernel.run_until(lambda: bench.app.state is State.FAULT, 0.2)
     assert bench.kernel.now_s - injected_s <= 2 * bench.config.encoder_check_window_s + 0.005
     bench.kernel.run_for(0.002)  # the EMCY on the wire
@@ -440,7 +440,7 @@ def test_missing_encoder_edges_at_speed_are_caught_before_the_torque_strays(make
     assert rig.motor.state.speed_rad_s > 25.0
     rig.max_abs_current_a = 0.0
     injected_s = bench.kernel.now_s
-    rig.encoder.inject_fault(EncoderFault.MISSING_EDGES, fraction=0.5)
+    rig.encoder.inject_fault("missing-edges", fraction=0.5)
     assert bench.kernel.run_until(lambda: bench.app.faults, 0.2)
     detecting_peak_a = rig.max_abs_current_a  # after the report the zero-volt bridge brakes
     assert bench.kernel.run_until(lambda: bench.app.state is State.FAULT, 0.01)
@@ -497,9 +497,9 @@ def test_a_held_rotor_with_high_current_is_not_an_encoder_fault(make_bench):
 @pytest.mark.parametrize(
     ("fault", "kwargs", "source"),
     [
-        (CurrentSensorFault.STUCK, {}, 3),
-        (CurrentSensorFault.SATURATED, {"high": True}, 4),
-        (CurrentSensorFault.SATURATED, {"high": False}, 4),
+        ("stuck", {}, 3),
+        ("saturated", {"rail": "high"}, 4),
+        ("saturated", {"rail": "low"}, 4),
     ],
 )
 def test_current_sensor_faults_cut_the_bridge(make_bench, fault, kwargs, source):

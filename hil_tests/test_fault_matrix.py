@@ -18,7 +18,7 @@ from canbench.plant.can.fault_confinement import ErrorState
 from canbench.plant.can.wire import WireEventKind
 from canbench.plant.world import World
 from canbench.tools.benches import gripper
-from canbench.tools.fault_spec import apply_faults
+from canbench.tools.faults import apply_faults
 
 EMCY_BASE = 0x080
 EMCY_SENSOR = 0x7300

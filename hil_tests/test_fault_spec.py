@@ -18,8 +18,10 @@ from canbench.plant.sensors.current_sensor import CurrentSensor
 from canbench.plant.sensors.encoder import QuadratureEncoder
 from canbench.plant.sensors.potentiometer import Potentiometer
 from canbench.plant.world import World
-from canbench.tools.fault_spec import (
+from canbench.tools.faults import (
     FAULT_SPEC_HELP,
+    AdcLead,
+    DecoderLead,
     FaultInjector,
     FaultSpecError,
     apply_faults,
@@ -105,12 +107,12 @@ def test_the_documented_specs_parse_to_their_kind_target_and_options(
         ("", "empty fault spec"),
         ("explode:can0", "unknown fault kind 'explode'"),
         ("drop", "needs a target"),
-        ("drop:can0:p=1.5", "p must be in [0, 1]"),
+        ("drop:can0:p=1.5", "p=1.5: must be in [0, 1]"),
         ("drop:can0:p=often", "not a valid value"),
         ("delay:can0:id=0x80", "delay needs by="),
-        ("delay:can0:by=0", "by= must be positive"),
+        ("delay:can0:by=0", "by=0: must be positive"),
         ("babble:can0", "babble needs id="),
-        ("babble:can0:id=0x10,0x20", "floods one id"),
+        ("babble:can0:id=0x10,0x20", "babble takes one id in id="),
         ("drop:can0:colour=red", "drop has no option 'colour'"),
         ("drop:can0:from=2:to=1", "ends before it starts"),
         ("drop:can0:to=2:for=1", "to= or for=, not both"),
@@ -168,7 +170,7 @@ def demo(seed=0, **params):
     [
         ("corrupt:can7:p=0.1", "no wire named 'can7' (wires: can0)"),
         ("bus-off:nobody@1", "no node named 'nobody' (nodes: responder, sensor)"),
-        ("reset:sensor@1", "node 'sensor' is not an MCU: reset needs one"),
+        ("reset:sensor@1", "node 'sensor' takes faults bus-off, disconnect, not reset"),
         ("sensor:pot:open", "no sensor named 'pot'"),
         ("drop:can0:sender=ghost", "no node named 'ghost' on can0"),
     ],
@@ -458,13 +460,17 @@ def test_the_ckbot_pot_takes_open_and_noisy_through_its_own_hook():
         injector.inject("sensor:pot:stuck")
 
 
-def test_pin_faults_reach_sensors_without_hooks_through_their_adc_and_decoder_pins():
+def test_lead_faults_reach_sensors_without_hooks_through_their_adc_and_decoder_pins():
     world = World()
     volts = {"v": 1.2}
     edges = {"n": 0}
     adc = AdcChannel(lambda: volts["v"])
     qdec = QuadratureDecoder(lambda: edges["n"], lambda: world.kernel.now_s)
-    injector = FaultInjector(world.kernel, {"sensors": {"i_sense": adc, "enc": qdec}})
+    leads = {
+        "i_sense": AdcLead(adc, world.kernel.rng("fault-pin:i_sense")),
+        "enc": DecoderLead(qdec, world.kernel.rng("fault-pin:enc")),
+    }
+    injector = FaultInjector(world.kernel, {"sensors": leads})
     injector.inject_all(
         [
             "sensor:i_sense:stuck@0.1:for=0.1",
@@ -491,7 +497,8 @@ def test_missing_edges_lose_the_given_share_for_good():
     world = World()
     edges = {"n": 0}
     qdec = QuadratureDecoder(lambda: edges["n"], lambda: world.kernel.now_s)
-    FaultInjector(world.kernel, {"sensors": {"enc": qdec}}).inject(
+    lead = DecoderLead(qdec, world.kernel.rng("fault-pin:enc"))
+    FaultInjector(world.kernel, {"sensors": {"enc": lead}}).inject(
         "sensor:enc:missing-edges:fraction=0.25"
     )
     world.kernel.run_for(0.001)

@@ -16,7 +16,7 @@ from canbench.busdrivers.registry import use_world
 from canbench.firmware.supervisor.grasp import Phase, Reason
 from canbench.plant.world import World
 from canbench.tools.benches import gripper
-from canbench.tools.fault_spec import apply_faults
+from canbench.tools.faults import apply_faults
 
 SQUEEZE_NODE = 1
 SYNC_PERIOD_S = 0.005  # firmware/supervisor/config.toml

@@ -19,7 +19,7 @@ from canbench.plant.can.fault_confinement import RECOVERY_SEQUENCE_BITS, RECOVER
 from canbench.plant.world import World
 from canbench.tools.benches import ckbot_modules as benches
 from canbench.tools.benches import gripper
-from canbench.tools.fault_spec import FaultInjector
+from canbench.tools.faults import FaultInjector
 
 HEARTBEAT_BASE = 0x700
 BOOT_UP = b"\x00"

@@ -9,15 +9,13 @@ from canbench.firmware.runtime.hal.qdec import QuadratureDecoder
 from canbench.plant.gripper import load_gripper_config
 from canbench.plant.sensors.current_sensor import (
     CurrentSensor,
-    CurrentSensorFault,
     CurrentSensorParams,
 )
 from canbench.plant.sensors.encoder import (
-    EncoderFault,
     EncoderParams,
     QuadratureEncoder,
 )
-from canbench.plant.sensors.potentiometer import Potentiometer, PotentiometerParams, PotFault
+from canbench.plant.sensors.potentiometer import Potentiometer, PotentiometerParams
 
 
 def quantize(volts: float, vref_v: float = 3.3, bits: int = 12) -> int:
@@ -70,12 +68,12 @@ def test_pot_maps_angle_linearly_and_floats_in_the_dead_band(config):
 def test_pot_faults(config):
     pot = quiet_pot(config)
     pot.set_shaft_angle(math.pi)
-    pot.inject_fault(PotFault.OPEN_CIRCUIT)
+    pot.inject_fault("open")
     assert pot.wiper_voltage_v() == pot.params.floating_v
-    pot.inject_fault(PotFault.EXTRA_NOISE, sigma_v=0.1)
+    pot.inject_fault("noisy", sigma_v=0.1)
     samples = [pot.wiper_voltage_v() for _ in range(2000)]
     assert np.std(samples) == pytest.approx(0.1, rel=0.1)
-    pot.clear_fault()
+    pot.remove_fault("noisy")
     assert pot.wiper_voltage_v() == pytest.approx(0.5 * pot.params.supply_v)
 
 
@@ -141,10 +139,10 @@ def test_encoder_faults(config):
     encoder = QuadratureEncoder(config.encoder, np.random.default_rng(3))
     encoder.set_shaft_angle(1.0)
     before = encoder.edge_index()
-    encoder.inject_fault(EncoderFault.DISCONNECTED)
+    encoder.inject_fault("disconnect")
     encoder.set_shaft_angle(5.0)
     assert encoder.edge_index() == before and encoder.ab_levels() == encoder.ab_levels()
-    encoder.clear_fault()
+    encoder.remove_fault("disconnect")
     encoder.set_shaft_angle(6.0)
     lost = config.encoder.edges_per_rev * (5.0 - 1.0) / (2 * math.pi)
     assert encoder.edge_index() == pytest.approx(config.encoder.edge_index_of(6.0) - lost, abs=2)
@@ -152,7 +150,7 @@ def test_encoder_faults(config):
     # missing edges: about the given fraction, reproducible with the seed
     def run(seed):
         enc = QuadratureEncoder(config.encoder, np.random.default_rng(seed))
-        enc.inject_fault(EncoderFault.MISSING_EDGES, fraction=0.25)
+        enc.inject_fault("missing-edges", fraction=0.25)
         for k in range(1, 1001):
             enc.set_shaft_angle(k * 0.01)
         return enc.edge_index()
@@ -185,10 +183,10 @@ def test_current_sensor_noise_and_faults(config):
     sensor.set_current(1.0)
     samples = [sensor.output_voltage_v() for _ in range(2000)]
     assert np.std(samples) == pytest.approx(config.roller_current_sensor.noise_sigma_v, rel=0.1)
-    sensor.inject_fault(CurrentSensorFault.STUCK, value_v=1.0)
+    sensor.inject_fault("stuck", value_v=1.0)
     sensor.set_current(-2.0)
     assert sensor.output_voltage_v() == 1.0
-    sensor.inject_fault(CurrentSensorFault.SATURATED, high=False)
+    sensor.inject_fault("saturated", rail="low")
     assert sensor.output_voltage_v() == 0.0
-    sensor.clear_fault()
+    sensor.remove_fault("saturated")
     assert sensor.output_voltage_v() < config.roller_current_sensor.offset_v

@@ -40,7 +40,7 @@ def run_bench(
     world = World(seed)
     bench = WholeArmScenario(world, {"layout": layout, "command_rate_hz": rate_hz, **objects})
     if faults:
-        from canbench.tools.fault_spec import FaultInjector
+        from canbench.tools.faults import FaultInjector
 
         FaultInjector(world.kernel, bench.fault_targets()).inject_all(faults)
     senders: dict[str, set[int]] = {}

@@ -281,7 +281,7 @@ def _realtime_options(parser: argparse.ArgumentParser) -> None:
 
 def _run_description() -> str:
     try:
-        from canbench.tools.fault_spec import FAULT_SPEC_HELP
+        from canbench.tools.faults import FAULT_SPEC_HELP
     except ImportError:
         return "Run a scenario."
     return "Run a scenario.\n\n" + FAULT_SPEC_HELP

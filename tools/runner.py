@@ -26,7 +26,7 @@ from canbench.plant.kernel import NS_PER_S
 from canbench.plant.realtime import RealtimePacer
 from canbench.plant.world import World
 from canbench.tools.build_info import core_build
-from canbench.tools.fault_spec import FaultSpec, apply_faults, parse_faults
+from canbench.tools.faults import FaultSpec, apply_faults, parse_faults
 from canbench.tools.output_files import atomic_output
 from canbench.tools.output_paths import check_outputs
 from canbench.tools.recorder import WireRecorder

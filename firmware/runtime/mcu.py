@@ -11,7 +11,7 @@ RAM does not survive a reset, and nothing in the simulation pretends it does.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, Protocol
+from typing import Any, Final, Protocol
 
 from canbench.firmware.runtime.hal.adc import AdcChannel
 from canbench.firmware.runtime.hal.can import CanPeripheral
@@ -20,6 +20,7 @@ from canbench.firmware.runtime.hal.pwm import DacOutput, PwmOutput
 from canbench.firmware.runtime.hal.qdec import QuadratureDecoder
 from canbench.firmware.runtime.task import FirmwareTask
 from canbench.firmware.runtime.watchdog import Watchdog
+from canbench.plant.faultable import FaultOption, refusal
 from canbench.plant.kernel import NS_PER_S, EventHandle
 from canbench.plant.world import World
 
@@ -66,6 +67,13 @@ class ResetRecord:
     def __init__(self, time_s: float, reason: str) -> None:
         self.time_s = time_s
         self.reason = reason
+
+
+#: Faults an MCU takes (`Mcu.check_fault`): the first two reach its CAN controller.
+CAN_FAULTS: Final = ("bus-off", "disconnect")
+MCU_FAULTS: Final = (*CAN_FAULTS, "reset", "brown-out", "hold-reset", "overrun", "drift")
+#: Faults that last until `remove_fault` ends them.
+LASTING_FAULTS: Final = ("disconnect", "hold-reset", "overrun")
 
 
 class Mcu:
@@ -226,3 +234,68 @@ class Mcu:
     @property
     def missed_activations(self) -> int:
         return self.stopped_tasks_missed + sum(t.missed_activations for t in self.tasks)
+
+    # -- faults: the Faultable interface (`canbench.plant.faultable`) ------------------------
+    def check_fault(self, kind: str, **options: FaultOption) -> None:
+        if kind not in MCU_FAULTS:
+            raise ValueError(refusal(MCU_FAULTS, kind))
+        if kind in CAN_FAULTS:
+            self._can_peripheral(options)
+        if kind == "drift" and (self.boots or self.running):
+            raise ValueError("drift applies from power-on: inject it before the run")
+
+    def inject_fault(self, kind: str, **options: FaultOption) -> str:
+        """bus-off, disconnect (option `channel`); reset; brown-out (`off_s`); hold-reset;
+        overrun (`by_s`, `task`); drift (`ppm`, before power-on)."""
+        self.check_fault(kind, **options)
+        if kind in CAN_FAULTS:
+            controller = self._can_peripheral(options).controller
+            return (
+                "skipped: node not powered" if controller is None else controller.inject_fault(kind)
+            )
+        if kind == "reset":
+            self.reset("fault injection")
+            return "reset"
+        if kind == "brown-out":
+            off_s = float(options["off_s"])
+            self.brown_out(off_s)
+            return f"brown-out for {off_s} s"
+        if kind == "hold-reset":
+            self.hold_in_reset()
+            return "held in reset"
+        if kind == "overrun":
+            return self._overrun(str(options.get("task", "")), float(options["by_s"]))
+        self.clock_drift_ppm = float(options["ppm"])
+        return f"oscillator {self.clock_drift_ppm:+g} ppm"
+
+    def remove_fault(self, kind: str, **options: FaultOption) -> str:
+        """Ends a disconnect (reconnected), a held reset (released) or an overrun."""
+        if kind not in LASTING_FAULTS:
+            raise ValueError(refusal(LASTING_FAULTS, kind, "an end to"))
+        if kind == "hold-reset":
+            self.release_reset()
+            return "reset released"
+        if kind == "overrun":
+            return self._overrun(str(options.get("task", "")), 0.0)
+        controller = self._can_peripheral(options).controller
+        return "skipped: node not powered" if controller is None else controller.remove_fault(kind)
+
+    def _can_peripheral(self, options: dict[str, FaultOption]) -> CanPeripheral:
+        """The CAN channel a fault names (`channel`), else the first; ValueError if none."""
+        if not self.hal.can:
+            raise ValueError("has no CAN controller to fault")
+        channel = str(options.get("channel", ""))
+        if channel and channel not in self.hal.can:
+            raise ValueError(f"has no CAN channel {channel!r}")
+        return self.hal.can[channel] if channel else next(iter(self.hal.can.values()))
+
+    def _overrun(self, task: str, by_s: float) -> str:
+        """Every activation of the named task (all tasks if "") costs `by_s` more."""
+        chosen = [
+            t for t in self.tasks if not task or t.name == task or t.name.endswith(f":{task}")
+        ]
+        for firmware_task in chosen:
+            firmware_task.inject_overrun(by_s)
+        if not chosen:
+            return "skipped: no such task running" if task else "skipped: no task running"
+        return f"{len(chosen)} task(s) +{by_s} s per activation"

@@ -3,7 +3,7 @@
 `Bench` is what the `canbench_bench` fixture's factory returns; it is also usable without
 pytest (`with Bench.assemble("demo", seed=1) as bench: ...`). `FaultKit` is what the
 `canbench_faults` fixture returns: the primary wire's frame faults, the bench's named fault
-targets, and the project's fault specs (`canbench.tools.fault_spec`).
+targets, and the project's fault specs, all through the one injector (`canbench.tools.faults`).
 """
 
 from __future__ import annotations
@@ -16,10 +16,11 @@ from typing import Any
 
 from canbench.busdrivers.interface import CanbenchBus
 from canbench.busdrivers.registry import use_world
-from canbench.plant.can.faults import FaultKind, FrameFault, FrameSelector, WireFaults
+from canbench.plant.can.faults import FrameFault, WireFaults
 from canbench.plant.can.wire import CanWire
 from canbench.plant.kernel import Kernel
 from canbench.plant.world import World
+from canbench.tools.faults import FaultInjector
 from canbench.tools.recorder import WireRecorder
 from canbench.tools.scenario import Scenario
 from canbench.tools.scenarios import load_scenario
@@ -157,12 +158,13 @@ class FaultKit:
     """Faults for one bench: wire frame faults, named targets, fault specs.
 
     Frame faults act on the primary wire (or `wire=`); times are absolute virtual seconds.
-    `inject("reset:drive_squeeze@2.0")` takes the spec grammar of `canbench run --fault`.
+    `inject("reset:drive_squeeze@2.0")` takes the spec grammar of `canbench run --fault`;
+    `drop`, `corrupt` and `delay` write such a spec and inject it the same way.
     """
 
     def __init__(self, bench_fn: Callable[[], Bench]) -> None:
         self._bench_fn = bench_fn
-        self._injector: Any = None
+        self._injector: FaultInjector | None = None
 
     @property
     def bench(self) -> Bench:
@@ -184,7 +186,7 @@ class FaultKit:
 
     def _frame_fault(
         self,
-        kind: FaultKind,
+        kind: str,
         can_ids: Iterable[int] | int | None,
         sender: str | None,
         start_s: float,
@@ -195,17 +197,21 @@ class FaultKit:
         delay_s: float,
         wire: CanWire | str | None,
     ) -> FrameFault:
-        ids = frozenset([can_ids] if isinstance(can_ids, int) else can_ids) if can_ids else None
-        fault = FrameFault(
-            kind,
-            FrameSelector(
-                can_ids=ids, sender=sender, start_s=start_s, end_s=end_s, probability=probability
-            ),
-            delay_s=delay_s,
-            receivers=frozenset(receivers) if receivers is not None else None,
-            max_count=count,
-        )
-        return self._wire_of(wire).faults.add(fault)
+        """Write the spec `canbench run --fault` would take and inject it."""
+        ids = [can_ids] if isinstance(can_ids, int) else list(can_ids or ())
+        fields = {
+            "by": repr(delay_s) if delay_s else None,
+            "id": ",".join(f"{i:#x}" for i in ids) or None,
+            "sender": sender,
+            "from": repr(start_s) if start_s > self.bench.kernel.now_s else None,
+            "to": repr(end_s) if math.isfinite(end_s) else None,
+            "p": repr(probability) if probability != 1.0 else None,
+            "count": str(count) if count is not None else None,
+            "receivers": ",".join(receivers) if receivers is not None else None,
+        }
+        options = [f"{key}={value}" for key, value in fields.items() if value is not None]
+        self.injector.inject(":".join([kind, self._wire_of(wire).name, *options]))
+        return self.injector.frame_faults[-1]
 
     def _wire_of(self, wire: CanWire | str | None) -> CanWire:
         if wire is None:
@@ -228,7 +234,7 @@ class FaultKit:
     ) -> FrameFault:
         """Receivers (all, or `receivers`) lose the chosen frames; the sender sees success."""
         return self._frame_fault(
-            FaultKind.DROP, can_ids, sender, start_s, end_s, probability, receivers, count, 0.0,
+            "drop", can_ids, sender, start_s, end_s, probability, receivers, count, 0.0,
             wire,
         )  # fmt: skip
 
@@ -245,7 +251,7 @@ class FaultKit:
     ) -> FrameFault:
         """A bit error in the chosen frames: error frame, counters move, automatic resend."""
         return self._frame_fault(
-            FaultKind.CORRUPT, can_ids, sender, start_s, end_s, probability, None, count, 0.0,
+            "corrupt", can_ids, sender, start_s, end_s, probability, None, count, 0.0,
             wire,
         )  # fmt: skip
 
@@ -263,7 +269,7 @@ class FaultKit:
     ) -> FrameFault:
         """The chosen frames wait `delay_s` in their sender before they may arbitrate."""
         return self._frame_fault(
-            FaultKind.DELAY, can_ids, sender, start_s, end_s, probability, None, count, delay_s,
+            "delay", can_ids, sender, start_s, end_s, probability, None, count, delay_s,
             wire,
         )  # fmt: skip
 
@@ -273,11 +279,9 @@ class FaultKit:
             wire.faults.clear()
 
     @property
-    def injector(self) -> Any:
-        """The bench's `canbench.tools.fault_spec.FaultInjector` (made on first use)."""
+    def injector(self) -> FaultInjector:
+        """The bench's `canbench.tools.faults.FaultInjector` (made on first use)."""
         if self._injector is None:
-            from canbench.tools.fault_spec import FaultInjector
-
             self._injector = FaultInjector.for_scenario(self.bench.scenario)
         return self._injector
 

@@ -25,12 +25,17 @@ from canbench.plant.can.bitstream import (
 from canbench.plant.can.fault_confinement import ErrorCounters, ErrorState
 from canbench.plant.can.message import Frame, frame_of
 from canbench.plant.can.tx_queue_full import TxQueueFull
+from canbench.plant.faultable import FaultOption, refusal
 
 if TYPE_CHECKING:
     from canbench.plant.can.wire import CanWire
 
 CAN_EFF_MASK: Final = 0x1FFFFFFF
 MAILBOX_ORDERS: Final = ("id", "fifo")
+
+
+#: The faults a CAN controller takes (`check_fault`).
+CONTROLLER_FAULTS: Final = ("bus-off", "disconnect")
 
 
 class ListenOnlyError(ValueError):
@@ -282,3 +287,24 @@ class CanController:
             self.wire.rejoin(self)
         else:
             self.connected = True
+
+    # -- the Faultable interface (`canbench.plant.faultable`) --------------------------------
+    def check_fault(self, kind: str, **options: FaultOption) -> None:
+        """A controller takes bus-off and disconnect (a `channel` option names it: ignored)."""
+        if kind not in CONTROLLER_FAULTS:
+            raise ValueError(refusal(CONTROLLER_FAULTS, kind))
+
+    def inject_fault(self, kind: str, **options: FaultOption) -> str:
+        self.check_fault(kind)
+        if kind == "bus-off":
+            self.force_bus_off()
+            return "bus-off"
+        self.disconnect()
+        return "disconnected"
+
+    def remove_fault(self, kind: str, **options: FaultOption) -> str:
+        """A cut cable mended; a bus-off ends by itself (after 128 x 11 recessive bits)."""
+        if kind != "disconnect":
+            raise ValueError(refusal(("disconnect",), kind, "an end to"))
+        self.reconnect()
+        return "reconnected"

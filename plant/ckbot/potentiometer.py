@@ -5,18 +5,24 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
+from typing import Final
 
 import numpy as np
 
 from canbench.plant.config_file import ConfigError
+from canbench.plant.faultable import FaultOption, refusal
 
 
 class PotFault(enum.Enum):
-    """Fault hooks a test can switch on."""
+    """The pot's fault state."""
 
     NONE = "none"
     OPEN_CIRCUIT = "open_circuit"  # wiper lifted: the ADC pull-down reads open_circuit_v
     NOISY = "noisy"  # worn track: noise std rises to fault_noise_std_v
+
+
+#: The fault modes the pot takes, by their `--fault` name.
+FAULT_MODES: Final = {"open": PotFault.OPEN_CIRCUIT, "noisy": PotFault.NOISY}
 
 
 @dataclass(frozen=True)
@@ -57,8 +63,22 @@ class Potentiometer:
         self._rng = rng
         self.fault = PotFault.NONE
 
-    def set_fault(self, fault: PotFault) -> None:
-        self.fault = PotFault(fault)
+    # -- faults (the `canbench.plant.faultable.Faultable` interface) ------------------------
+    def check_fault(self, kind: str, **options: FaultOption) -> None:
+        if "sigma_v" in options:
+            raise ValueError("takes no sigma= (its noisy level is its fault_noise_std_v parameter)")
+        if kind not in FAULT_MODES:
+            raise ValueError(refusal(tuple(FAULT_MODES), kind, "modes"))
+
+    def inject_fault(self, kind: str, **options: FaultOption) -> str:
+        """open: the wiper lifts; noisy: the noise rises to `fault_noise_std_v`."""
+        self.check_fault(kind, **options)
+        self.fault = FAULT_MODES[kind]
+        return f"pot {kind}"
+
+    def remove_fault(self, kind: str, **options: FaultOption) -> str:
+        self.fault = PotFault.NONE
+        return "pot clear"
 
     def sample_v(self, angle_rad: float) -> float:
         if self.fault is PotFault.OPEN_CIRCUIT:

@@ -5,8 +5,9 @@
 The offset sits at mid-rail so both current directions are measurable; currents beyond
 (supply_v - offset_v) / gain saturate at a rail.
 
-Fault hooks: `inject_fault(CurrentSensorFault.STUCK, value_v=...)` freezes the output at a value;
-`inject_fault(CurrentSensorFault.SATURATED, high=True)` pins it to a rail; `clear_fault()`.
+Faults (`canbench.plant.faultable.Faultable`): `inject_fault("stuck", value_v=...)` freezes the
+output at a value; `inject_fault("saturated", rail="high")` pins it to a rail;
+`remove_fault(kind)`.
 """
 # canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
@@ -15,15 +16,21 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
+from typing import Final
 
 import numpy as np
 
+from canbench.plant.faultable import FaultOption, refusal
 from canbench.plant.sensors.noise import NormalStream
 
 
 class CurrentSensorFault(enum.Enum):
     STUCK = "stuck"
     SATURATED = "saturated"
+
+
+#: The fault modes the sensor takes, by their `--fault` name.
+FAULT_MODES: Final = {"stuck": CurrentSensorFault.STUCK, "saturated": CurrentSensorFault.SATURATED}
 
 
 @dataclass(frozen=True)
@@ -68,19 +75,27 @@ class CurrentSensor:
             return volts if volts < p.supply_v else p.supply_v
         return 0.0
 
-    def inject_fault(
-        self, fault: CurrentSensorFault, value_v: float = math.nan, high: bool = True
-    ) -> None:
-        """STUCK: output frozen at `value_v` (default: the present noise-free reading);
-        SATURATED: output pinned at the high (`high=True`) or low rail."""
+    # -- faults (the Faultable interface) --------------------------------------------------
+    def check_fault(self, kind: str, **options: FaultOption) -> None:
+        if kind not in FAULT_MODES:
+            raise ValueError(refusal(tuple(FAULT_MODES), kind, "modes"))
+
+    def inject_fault(self, kind: str, **options: FaultOption) -> str:
+        """stuck: output frozen at `value_v` (default: the present noise-free reading);
+        saturated: output pinned at the `rail` ("high", the default, or "low")."""
+        self.check_fault(kind)
+        fault = FAULT_MODES[kind]
         p = self.params
         if fault is CurrentSensorFault.STUCK:
+            value_v = float(options.get("value_v", math.nan))
             if math.isnan(value_v):
                 value_v = p.offset_v + p.gain_v_per_a * self.current_a
             self._fault_value_v = min(p.supply_v, max(0.0, value_v))
         else:
-            self._fault_value_v = p.supply_v if high else 0.0
+            self._fault_value_v = p.supply_v if options.get("rail", "high") == "high" else 0.0
         self.fault = fault
+        return f"current sensor {kind}"
 
-    def clear_fault(self) -> None:
+    def remove_fault(self, kind: str, **options: FaultOption) -> str:
         self.fault = None
+        return "current sensor clear"

@@ -8,10 +8,10 @@ and the A/B levels are the Gray code of n: n mod 4 = 0, 1, 2, 3 -> (A, B) = (0,0
 (1,0). So when n counts up, B leads A; when n counts down, A leads B. After N revolutions in the
 positive direction the index has advanced by 4 * lines * N.
 
-Fault hooks: `inject_fault(EncoderFault.DISCONNECTED)` freezes A/B (no more edges);
-`inject_fault(EncoderFault.MISSING_EDGES, fraction=...)` drops that fraction of edges (seeded
-binomial draw per update, the reported index lags the shaft by the lost edges); `clear_fault()`.
-Lost edges stay lost, as in hardware.
+Faults (`canbench.plant.faultable.Faultable`): `inject_fault("disconnect")` freezes A/B (no
+more edges); `inject_fault("missing-edges", fraction=...)` drops that fraction of edges (seeded
+binomial draw per update, the reported index lags the shaft by the lost edges);
+`remove_fault(kind)`. Lost edges stay lost, as in hardware.
 
 Counting the edges is the firmware's x4 decoder peripheral
 (`canbench.firmware.runtime.hal.qdec.QuadratureDecoder`), which misses edges above its rate.
@@ -27,6 +27,8 @@ from typing import Final
 
 import numpy as np
 
+from canbench.plant.faultable import FaultOption, refusal
+
 TWO_PI: Final = 2.0 * math.pi
 GRAY_AB: Final[tuple[tuple[int, int], ...]] = ((0, 0), (0, 1), (1, 1), (1, 0))
 
@@ -34,6 +36,15 @@ GRAY_AB: Final[tuple[tuple[int, int], ...]] = ((0, 0), (0, 1), (1, 1), (1, 0))
 class EncoderFault(enum.Enum):
     DISCONNECTED = "disconnected"
     MISSING_EDGES = "missing_edges"
+
+
+#: The fault modes the encoder takes, by their `--fault` name.
+FAULT_MODES: Final = {
+    "disconnect": EncoderFault.DISCONNECTED,
+    "missing-edges": EncoderFault.MISSING_EDGES,
+}
+#: Share of edges lost by "missing-edges" when no fraction is given (assumed).
+DEFAULT_MISSING_FRACTION: Final = 0.1
 
 
 @dataclass(frozen=True)
@@ -83,17 +94,29 @@ class QuadratureEncoder:
         """(A, B) pin levels, 0 or 1."""
         return GRAY_AB[self.edge_index() % 4]
 
-    def inject_fault(self, fault: EncoderFault, fraction: float = 0.1) -> None:
-        """DISCONNECTED: A/B stuck at their present levels; MISSING_EDGES: drop `fraction`."""
+    # -- faults (the Faultable interface) --------------------------------------------------
+    def check_fault(self, kind: str, **options: FaultOption) -> None:
+        if kind not in FAULT_MODES:
+            raise ValueError(refusal(tuple(FAULT_MODES), kind, "modes"))
+        fraction = float(options.get("fraction", DEFAULT_MISSING_FRACTION))
         if not 0.0 <= fraction <= 1.0:
             raise ValueError("missing-edge fraction must be in [0, 1]")
+
+    def inject_fault(self, kind: str, **options: FaultOption) -> str:
+        """disconnect: A/B stuck at their present levels; missing-edges: drop `fraction`."""
+        self.check_fault(kind, **options)
+        fault = FAULT_MODES[kind]
         self._frozen_index = self.edge_index()
         self.fault = fault
-        self._missing_fraction = fraction if fault is EncoderFault.MISSING_EDGES else 0.0
+        missing = fault is EncoderFault.MISSING_EDGES
+        fraction = float(options.get("fraction", DEFAULT_MISSING_FRACTION))
+        self._missing_fraction = fraction if missing else 0.0
+        return f"encoder {kind}"
 
-    def clear_fault(self) -> None:
+    def remove_fault(self, kind: str, **options: FaultOption) -> str:
         """Reconnect: the pins show the shaft again; edges lost meanwhile stay lost."""
         if self.fault is EncoderFault.DISCONNECTED:
             self._lost_edges = self._true_index - self._frozen_index
         self.fault = None
         self._missing_fraction = 0.0
+        return "encoder clear"

@@ -10,9 +10,9 @@ where the wiper touches no track and floats:
 
 clamped to [0, V_supply]. Increasing shaft angle raises the wiper voltage.
 
-Fault hooks: `inject_fault(PotFault.OPEN_CIRCUIT)` makes the wiper float (reads `floating_v`
-plus noise everywhere); `inject_fault(PotFault.EXTRA_NOISE, sigma_v=...)` adds noise;
-`clear_fault()` restores normal operation.
+Faults (`canbench.plant.faultable.Faultable`): `inject_fault("open")` makes the wiper float
+(reads `floating_v` plus noise everywhere); `inject_fault("noisy", sigma_v=...)` adds noise;
+`remove_fault(kind)` restores normal operation.
 """
 # canbench: compiled with mypyc (see CONTRIBUTING.md, "The compiled core")
 
@@ -25,6 +25,7 @@ from typing import Final
 
 import numpy as np
 
+from canbench.plant.faultable import FaultOption, refusal
 from canbench.plant.sensors.noise import NormalStream
 
 TWO_PI: Final = 2.0 * math.pi
@@ -33,6 +34,12 @@ TWO_PI: Final = 2.0 * math.pi
 class PotFault(enum.Enum):
     OPEN_CIRCUIT = "open_circuit"
     EXTRA_NOISE = "extra_noise"
+
+
+#: The fault modes the pot takes, by their `--fault` name.
+FAULT_MODES: Final = {"open": PotFault.OPEN_CIRCUIT, "noisy": PotFault.EXTRA_NOISE}
+#: Extra noise of a "noisy" pot when no sigma_v is given (assumed: a worn track).
+DEFAULT_NOISE_SIGMA_V: Final = 0.05
 
 
 @dataclass(frozen=True)
@@ -86,11 +93,22 @@ class Potentiometer:
             volts += sigma * self._noise.draw()
         return min(p.supply_v, max(0.0, volts))
 
-    def inject_fault(self, fault: PotFault, sigma_v: float = 0.05) -> None:
-        """OPEN_CIRCUIT: the wiper floats; EXTRA_NOISE: add `sigma_v` RMS noise."""
-        self.fault = fault
-        self._extra_sigma_v = sigma_v if fault is PotFault.EXTRA_NOISE else 0.0
+    # -- faults (the Faultable interface) --------------------------------------------------
+    def check_fault(self, kind: str, **options: FaultOption) -> None:
+        if kind not in FAULT_MODES:
+            raise ValueError(refusal(tuple(FAULT_MODES), kind, "modes"))
 
-    def clear_fault(self) -> None:
+    def inject_fault(self, kind: str, **options: FaultOption) -> str:
+        """open: the wiper floats; noisy: add `sigma_v` RMS noise."""
+        self.check_fault(kind)
+        fault = FAULT_MODES[kind]
+        self.fault = fault
+        noisy = fault is PotFault.EXTRA_NOISE
+        self._extra_sigma_v = float(options.get("sigma_v", DEFAULT_NOISE_SIGMA_V)) if noisy else 0.0
+        return f"pot {kind}"
+
+    def remove_fault(self, kind: str, **options: FaultOption) -> str:
+        """The pot's fault ends, whatever its kind (it carries one at a time)."""
         self.fault = None
         self._extra_sigma_v = 0.0
+        return "pot clear"

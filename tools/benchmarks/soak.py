@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from canbench.plant.world import World
-from canbench.tools.fault_spec import FaultInjector, FaultSpecError
+from canbench.tools.faults import FaultInjector, FaultSpecError
 from canbench.tools.runner import RunOptions, run_scenario
 from canbench.tools.scenarios import load_scenario
 
