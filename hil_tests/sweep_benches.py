@@ -6,6 +6,9 @@
 - block: the event never returns (wall-clock sleep), beyond any cooperative check
 - die: the worker process exits
 - die-once: exits only if `marker` does not exist yet, creating it first (a retried trial passes)
+
+With `tally` a file, every run of a trial appends its `at_s` there as it starts: how often each
+trial ran.
 """
 
 from __future__ import annotations
@@ -33,10 +36,14 @@ class TroubleScenario(DemoScenario):
         Parameter("trouble", "none", "what goes wrong", choices=TROUBLES),
         Parameter("at_s", 0.1, "virtual time it goes wrong", minimum=0.0, maximum=60.0),
         Parameter("marker", "", "file that makes die-once a one-off"),
+        Parameter("tally", "", "file each run appends its at_s to"),
     )
 
     def __init__(self, world, params) -> None:
         super().__init__(world, params)
+        if self.params["tally"]:
+            with Path(self.params["tally"]).open("a", encoding="utf-8") as tally:
+                tally.write(f"{self.params['at_s']!r}\n")
         if self.params["trouble"] != "none":
             world.kernel.call_later(self.params["at_s"], self._trouble)
 

@@ -314,6 +314,7 @@ def test_resume_after_sigint_finishes_without_repeating_a_trial(tmp_path):
         (["--seeds", "5-1"], "FIRST-LAST"),
         (["--executor", "cloud"], "unknown executor"),
         (["--grid", "rate_hz=1", "--set", "rate_hz=2"], "both fixed"),
+        (["--batch", "4"], "--batch applies to the dask executor"),
     ],
 )
 def test_bad_sweeps_are_one_line_and_exit_2(tmp_path, capsys, argv, message):
@@ -383,14 +384,82 @@ def dask_cluster():
         executor.close()
 
 
-def test_a_dask_local_cluster_gives_the_same_rows_as_local(tmp_path, dask_cluster, local_pool):
+def test_a_dask_local_cluster_gives_the_same_rows_as_local(
+    tmp_path, dask_cluster, local_pool, monkeypatch
+):
     sweep = Sweep("gripper", GRIPPER_SPACE, seeds=(5, 6), duration_s=0.3)
     local = run_sweep(sweep, local_pool(2), tmp_path / "local.jsonl").rows
     dask_rows = run_sweep(sweep, dask_cluster, tmp_path / "dask.jsonl").rows
+    monkeypatch.setattr(dask_cluster, "batch", 3)
+    batched = run_sweep(sweep, dask_cluster, tmp_path / "batched.jsonl").rows
     assert dask_cluster.workers == 2
     by_trial = {row["trial"]: stable(row) for row in local}
     assert sorted(by_trial) == [0, 1, 2, 3]
     assert {row["trial"]: stable(row) for row in dask_rows} == by_trial
+    assert {row["trial"]: stable(row) for row in batched} == by_trial
+
+
+# -- Dask batches --------------------------------------------------------------------------------
+def test_guided_batches_shrink_to_single_trials():
+    from canbench.tools.sweep.batches import batch_sizes, split
+
+    sizes = batch_sizes(200, 2)
+    assert sum(sizes) == 200 and sizes[0] == 50 and sizes[-3:] == [1, 1, 1]
+    assert sizes == sorted(sizes, reverse=True) and len(sizes) < 20
+    assert batch_sizes(10, 2, batch=4) == [4, 4, 2] and batch_sizes(0, 2) == []
+    trials = Sweep("demo", seeds=tuple(range(7)), duration_s=0.1).trials()
+    batches = split(trials, 1, batch=3)
+    assert [[t.trial for t in b] for b in batches] == [[0, 1, 2], [3, 4, 5], [6]]
+
+
+def test_rows_of_a_dask_batch_are_journalled_one_by_one(tmp_path, dask_cluster, monkeypatch):
+    monkeypatch.setattr(dask_cluster, "batch", 4)
+    out = tmp_path / "s.jsonl"
+    seen = []
+
+    def progress(state):
+        seen.append((frozenset(state.running), state.finished, len(read_journal(out)[1])))
+
+    sweep = Sweep("demo", seeds=(0, 1, 2, 3), duration_s=0.2)
+    rows = run_sweep(sweep, dask_cluster, out, progress=progress).rows
+    assert sorted(row["trial"] for row in rows) == [0, 1, 2, 3]
+    counts = [finished for _, finished, _ in seen]
+    assert counts == sorted(counts) and set(counts) == {0, 1, 2, 3, 4}  # trial by trial
+    assert all(journalled == finished for _, finished, journalled in seen)
+    # one batch, one worker: the last trial starts after the first three have their rows
+    last_start = next(finished for running, finished, _ in seen if 3 in running)
+    assert last_start == 3
+
+
+def test_a_dask_batch_with_a_raise_a_hang_and_a_death_gives_each_trial_one_row(
+    tmp_path, trouble_path, dask_cluster, monkeypatch
+):
+    troubles = ("none", "raise", "none", "die-once", "none", "block", "none")
+    at_s = tuple(0.1 + i / 100 for i in range(len(troubles)))
+    marker, tally = tmp_path / "died-once", tmp_path / "tally"
+    sweep = Sweep(
+        TROUBLE,
+        Space(grids=(Grid("trouble", troubles), Grid("at_s", at_s)), zip=True),
+        fixed={"marker": str(marker), "tally": str(tally)},
+        duration_s=0.5,
+        timeout_s=1.0,
+    )
+    monkeypatch.setattr(dask_cluster, "batch", len(troubles))  # all in one batch
+    out = tmp_path / "s.jsonl"
+    rows = run_sweep(sweep, dask_cluster, out).rows
+    assert sorted(row["trial"] for row in read_journal(out)[1]) == list(range(len(troubles)))
+    status = {row["trial"]: row["status"] for row in rows}
+    assert [status[i] for i in range(len(troubles))] == [
+        "ok", "error", "ok", "ok", "ok", "died", "ok",
+    ]  # fmt: skip
+    by_trial = {row["trial"]: row for row in rows}
+    assert Path(by_trial[1]["failed_log"]).is_file() and "budget" in by_trial[5]["error"]
+    runs = tally.read_text().split()
+    # the trials before the first death finished once; the one that died once ran twice, the
+    # one that hangs twice (its try and its retry), the rest once after the deaths
+    assert {t: runs.count(repr(a)) for t, a in enumerate(at_s)} == {
+        0: 1, 1: 1, 2: 1, 3: 2, 4: 1, 5: 2, 6: 1,
+    }  # fmt: skip
 
 
 def test_dask_failures_are_rows_and_the_sweep_completes(tmp_path, dask_cluster):

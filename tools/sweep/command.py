@@ -3,7 +3,8 @@
     canbench sweep SCENARIO [--grid K=a,b,...] [--range K=[log:]A:B:N] [--sample K=DIST:A:B
                    --samples N [--sample-seed S]] [--zip] [--set K=V]... [--seeds 0-9]
                    [--duration S] [--timeout S] [--executor local|serial|dask|dask://HOST:PORT]
-                   [--workers N] --out FILE(.jsonl|.csv|.parquet) [--resume] [--plot FILE.png]
+                   [--workers N] [--batch N] --out FILE(.jsonl|.csv|.parquet) [--resume]
+                   [--plot FILE.png]
 
 Errors (a bad space, an unknown parameter, an unreachable scheduler, a journal of another
 sweep) are one line and exit 2; Ctrl-C stops the sweep with every finished row journalled (exit
@@ -110,6 +111,10 @@ def add_sweep_command(commands: Any, key_value: Any) -> None:
     runs.add_argument(
         "--workers", type=whole_number(1), metavar="N", help="parallel trials (cores)"
     )
+    runs.add_argument(
+        "--batch", type=whole_number(1), metavar="N",
+        help="trials per Dask task (default: guided, large batches first, single trials last)",
+    )  # fmt: skip
     runs.add_argument("--out", type=Path, required=True, metavar="FILE",
                       help=".jsonl journal, or .csv / .parquet beside it")  # fmt: skip
     runs.add_argument("--resume", action="store_true", help="run only what the journal lacks")
@@ -145,12 +150,16 @@ def sweep_from_args(args: argparse.Namespace) -> Sweep:
     )
 
 
-def make_executor(name: str, workers: int | None) -> Executor:
+def make_executor(name: str, workers: int | None, batch: int | None = None) -> Executor:
     """The executor a name (as `--executor` takes it) stands for; Dask connects here."""
     try:
         _executor(name)
     except argparse.ArgumentTypeError as exc:
         raise SweepError(str(exc)) from None
+    if batch is not None and not name.startswith("dask"):
+        raise SweepError(
+            f"--batch applies to the dask executor (the {name} one sends trials one at a time)"
+        )
     if name == "serial":
         return SerialExecutor()
     if name == "local":
@@ -163,7 +172,7 @@ def make_executor(name: str, workers: int | None) -> Executor:
             "pip install 'canbench[cluster]'"
         ) from None
     address = name[len(DASK_PREFIX) :] if name.startswith(DASK_PREFIX) else None
-    return DaskExecutor(address=address, workers=workers)
+    return DaskExecutor(address=address, workers=workers, batch=batch)
 
 
 def cmd_sweep(args: argparse.Namespace, out: TextIO) -> int:
@@ -174,7 +183,7 @@ def cmd_sweep(args: argparse.Namespace, out: TextIO) -> int:
     check_output(args.out, args.resume)  # before a cluster starts
     show = sys.stderr.isatty() if args.progress is None else args.progress
     line = ProgressLine(sys.stderr) if show else None
-    executor = make_executor(args.executor, args.workers)
+    executor = make_executor(args.executor, args.workers, args.batch)
     try:
         result = run_sweep(sweep, executor, args.out, resume=args.resume, progress=line)
     except KeyboardInterrupt:
