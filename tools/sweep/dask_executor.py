@@ -30,6 +30,7 @@ network or through an SSH tunnel.
 
 from __future__ import annotations
 
+import asyncio
 import itertools
 import os
 import queue
@@ -198,7 +199,7 @@ class _BatchRun:
                     self._finish(outcome)
                 self._resubmit([trial for trial in batch if trial.trial not in self.done])
             else:
-                self._lost(batch, future.exception())
+                self._lost(batch, _error(future))
 
     def _finish(self, outcome: TrialOutcome) -> None:
         trial = outcome.row["trial"]
@@ -245,6 +246,14 @@ class _BatchRun:
         if trial.timeout_s is not None:
             why += " (a trial far past its budget ends its worker)"
         return why
+
+
+def _error(future: Any) -> BaseException:
+    """Why a batch did not return (a future cancelled under it raises when asked)."""
+    try:
+        return future.exception()
+    except (Exception, asyncio.CancelledError) as exc:
+        return exc
 
 
 def run_batch(
