@@ -285,9 +285,16 @@ def _tell(worker: Any, message: list[Any]) -> None:
 
 def _local_cluster(workers: int) -> Any:
     """One single-threaded worker process per core: a process has one simulated world at a
-    time, and the GIL would serialise threads anyway. The scheduler retries nothing: a dead
-    worker's trials are the client's to retry, one by one."""
-    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+    time, and the GIL would serialise threads anyway. The scheduler retries nothing (a dead
+    worker's trials are the client's to retry, one by one) and gives a worker one task at a
+    time (saturation 1.0, not Dask's 1.1, which sends a 1-thread worker a second task to wait
+    behind the first): a batch waiting on a busy worker is one an idle worker cannot take, which
+    lengthens the sweep's tail."""
+    config = {
+        "distributed.scheduler.allowed-failures": 0,
+        "distributed.scheduler.worker-saturation": 1.0,
+    }
+    with dask.config.set(config):
         return distributed.LocalCluster(
             n_workers=workers,
             threads_per_worker=1,
