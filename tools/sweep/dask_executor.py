@@ -289,10 +289,16 @@ def _local_cluster(workers: int) -> Any:
     worker's trials are the client's to retry, one by one) and gives a worker one task at a
     time (saturation 1.0, not Dask's 1.1, which sends a 1-thread worker a second task to wait
     behind the first): a batch waiting on a busy worker is one an idle worker cannot take, which
-    lengthens the sweep's tail."""
+    lengthens the sweep's tail. With no dashboard, the workers' statistical profiler and the
+    system monitors feed nothing, and the event loops' 20 ms tick only times their stalls: off,
+    5 s and 0.5 s cut the idle cluster's CPU from about 220 to 80 ms per second (scheduler and
+    client, workers, nannies, on the cores the trials run on)."""
     config = {
         "distributed.scheduler.allowed-failures": 0,
         "distributed.scheduler.worker-saturation": 1.0,
+        "distributed.worker.profile.enabled": False,
+        "distributed.admin.system-monitor.interval": "5s",
+        "distributed.admin.tick.interval": "500ms",
     }
     with dask.config.set(config):
         return distributed.LocalCluster(
