@@ -11,9 +11,11 @@ grasps (`--duration` virtual seconds, 0.1 by default: assembly and the first con
 Reported: trials/s of each executor and its ratio to serial; the Dask executor's overhead per
 trial, (T_dask - T_local) / N, as a share of the mean trial's wall time (of the local runs); and
 the CPU time of this process per trial (the sweep's own work: the pool's parent, or the Dask
-client with its in-process scheduler, which share the cores with the workers). The Dask executor
-sends guided batches (or `--batch N` trials a task); `--unbatched` adds a run of it with one
-trial a task (`dask-1`, as before batching) to each round. The local pool and the LocalCluster
+client with its in-process scheduler, which share the cores with the workers; the idle
+LocalCluster's background is in every executor's figure), and first the CPU the idle cluster
+takes per second (client and scheduler, workers, nannies). The Dask executor sends guided
+batches (or `--batch N` trials a task); `--unbatched` adds a run of it with one trial a task
+(`dask-1`, as before batching) to each round. The local pool and the LocalCluster
 are each started once and kept for every round, as in use; the first round includes the pool's
 start and both executors' first imports of the bench, which the median over the rounds leaves
 out. The load average is printed before and after: on a shared machine it says how much the
@@ -30,6 +32,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 from canbench.tools.benchmarks.grasp_survey import OBJECTS, POSES
 from canbench.tools.build_info import core_build
@@ -37,6 +40,7 @@ from canbench.tools.sweep import Grid, LocalExecutor, SerialExecutor, Space, Swe
 from canbench.tools.sweep.executors import Executor
 
 TRIALS_PER_SEED = len(OBJECTS) * len(POSES)
+IDLE_S = 5.0  # how long the idle cluster's CPU is counted
 
 
 def bench_sweep(trials: int, duration_s: float) -> Sweep:
@@ -54,6 +58,32 @@ def timed(sweep: Sweep, executor: Executor, folder: Path, name: str) -> tuple[fl
     if failed:
         raise SystemExit(f"{name}: {len(failed)} trials failed, first: {failed[0]['error']}")
     return wall_s, cpu_s, rows
+
+
+def idle_cpu_ms_per_s(dask: Any, seconds: float = IDLE_S) -> dict[str, float]:
+    """CPU the idle cluster takes from the cores the trials share: this process (client and
+    scheduler), the worker processes and their nannies, each in ms per second of wall time."""
+    client = dask.client
+    before = (
+        time.process_time(),
+        client.run(time.process_time),
+        client.run(time.process_time, nanny=True),
+    )
+    start = time.perf_counter()
+    time.sleep(seconds)
+    after = (
+        time.process_time(),
+        client.run(time.process_time),
+        client.run(time.process_time, nanny=True),
+    )
+    wall_s = time.perf_counter() - start
+    workers = sum(after[1][k] - before[1][k] for k in before[1])
+    nannies = sum(after[2][k] - before[2][k] for k in before[2])
+    return {
+        "client and scheduler": (after[0] - before[0]) / wall_s * 1e3,
+        "workers": workers / wall_s * 1e3,
+        "nannies": nannies / wall_s * 1e3,
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -74,6 +104,11 @@ def main(argv: list[str] | None = None) -> int:
     start = time.perf_counter()
     dask = DaskExecutor(workers=args.workers)
     print(f"LocalCluster of {dask.workers} workers started in {time.perf_counter() - start:.1f} s")
+    idle = idle_cpu_ms_per_s(dask)
+    print(
+        "idle LocalCluster, CPU ms per wall second: "
+        + ", ".join(f"{k} {v:.0f}" for k, v in idle.items())
+    )
     # name: the executor and, for Dask, its batch size for that run (None: guided)
     executors: dict[str, tuple[Executor, int | None]] = {
         "serial": (SerialExecutor(), None),
