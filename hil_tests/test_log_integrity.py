@@ -3,6 +3,7 @@ one clear line (exit 2) instead of a silent loss on a full or read-only disk."""
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -102,8 +103,10 @@ def test_an_interrupted_run_leaves_a_complete_log_and_summary(tmp_path, signum, 
     frames = [m for m in messages if not m.is_error_frame]
     assert len(frames) == summary["bus"]["logged_frames"] == summary["bus"]["wire_frames"] > 1000
     assert len(messages) - len(frames) == summary["bus"]["error_frames"]
-    if ext == ".log":
-        assert log.read_bytes().endswith(b" R\n")
+    if ext == ".log":  # the last line whole: a frame's (" R") or an error frame's (no " R")
+        text = log.read_bytes()
+        assert text.endswith(b"\n")
+        assert re.fullmatch(rb"\(\d+\.\d{6}\) can0 \S+#\S*( R)?", text.splitlines()[-1])
 
 
 # -- disks that refuse ------------------------------------------------------------------------
