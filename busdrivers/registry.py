@@ -24,12 +24,6 @@ def active_world() -> World:
         return _active
 
 
-def set_active_world(world: World | None) -> None:
-    global _active
-    with _lock:
-        _active = world
-
-
 @contextmanager
 def use_world(world: World) -> Iterator[World]:
     """Make `world` the active one inside the block, restoring the previous one after."""

@@ -43,7 +43,6 @@ from canbench.firmware.ckbot.protocol import (
     STATUS_PERIOD_INDEX,
     STATUS_PERIOD_SUBINDEX,
     ErrorFlag,
-    ModuleMode,
     ModuleType,
     NmtCommand,
     NmtState,
@@ -395,7 +394,3 @@ class Cluster:
     def set_status_period(self, node_id: int, period_ms: int) -> None:
         index, subindex = OD_STATUS_PERIOD
         self.sdo_write(node_id, index, subindex, int(period_ms).to_bytes(2, "little"))
-
-    def mode_of(self, node_id: int) -> ModuleMode | None:
-        info = self._module(node_id)
-        return None if info.mode is None else ModuleMode(info.mode)

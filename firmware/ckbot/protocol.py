@@ -134,15 +134,6 @@ def sdo_download_request(index: int, subindex: int, data: bytes) -> bytes:
     return SDO.pack(command, index, subindex, data.ljust(4, b"\0"))
 
 
-def sdo_upload_response(index: int, subindex: int, data: bytes) -> bytes:
-    command = SDO_SCS_UPLOAD | ((4 - len(data)) << 2) | SDO_EXPEDITED | SDO_SIZE_INDICATED
-    return SDO.pack(command, index, subindex, data.ljust(4, b"\0"))
-
-
-def sdo_download_response(index: int, subindex: int) -> bytes:
-    return SDO.pack(SDO_SCS_DOWNLOAD, index, subindex, b"\0\0\0\0")
-
-
 def sdo_abort(index: int, subindex: int, code: int) -> bytes:
     return SDO.pack(SDO_ABORT, index, subindex, int(code).to_bytes(4, "little"))
 

@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any, Final
@@ -54,9 +53,6 @@ class MechanicsParams:
     def width_m(self, squeeze_angle_rad: float) -> float:
         """w = w_open - 2 r theta_s (theta_s = 0 fully open, positive closing)."""
         return self.full_opening_m - 2.0 * self.pinion_radius_m * squeeze_angle_rad
-
-    def roller_rad(self, counts: float) -> float:
-        return counts * 2.0 * math.pi / self.encoder_counts_per_rev
 
 
 @dataclass(frozen=True)

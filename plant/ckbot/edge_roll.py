@@ -247,10 +247,6 @@ class EdgeRollState:
         self.lost_at_distance_m = lost_at_distance_m
         self.lost_reason = lost_reason
 
-    @property
-    def object_heading_rad(self) -> float:
-        return self.heading_rad + self.gamma_rad
-
 
 class EdgeRollPlant:
     """Step with the wheel speeds and the arm angle; read `state`."""

@@ -82,9 +82,6 @@ class GripperGeometry:
         """w = w_open - 2 r theta_s."""
         return self.full_opening_m - 2.0 * self.pinion_radius_m * squeeze_angle_rad
 
-    def squeeze_angle_from_width_rad(self, width_m: float) -> float:
-        return (self.full_opening_m - width_m) / (2.0 * self.pinion_radius_m)
-
     def finger_x_m(self, width_m: float) -> float:
         """Roller-centre x of the right finger (the left one is at -x)."""
         return 0.5 * width_m + self.roller_radius_m
@@ -92,11 +89,6 @@ class GripperGeometry:
     def pot_angle_rad(self, squeeze_angle_rad: float) -> float:
         """psi = psi_open + k theta_s."""
         return self.pot_angle_at_full_open_rad + self.pot_gear_ratio * squeeze_angle_rad
-
-    def width_from_pot_angle_m(self, pot_angle_rad: float) -> float:
-        return self.width_from_squeeze_angle_m(
-            (pot_angle_rad - self.pot_angle_at_full_open_rad) / self.pot_gear_ratio
-        )
 
 
 @dataclass(frozen=True)

@@ -100,15 +100,6 @@ class DcMotor:
         peak = self.params.peak_torque_nm
         return min(peak, max(-peak, self.params.torque_constant_nm_a * self.state.current_a))
 
-    @property
-    def shaft_torque_nm(self) -> float:
-        """tau_m - b w - tau_c sgn(w): what reaches the load once the motor's own friction is paid
-        (at standstill the stiction share is whatever holds the rotor, so tau_m is returned)."""
-        p, s = self.params, self.state
-        friction = p.viscous_friction_nm_s_rad * s.speed_rad_s
-        friction += p.coulomb_friction_nm * _sign(s.speed_rad_s)
-        return self.electromagnetic_torque_nm - friction
-
     # -- standalone integration ------------------------------------------------------------------
     def step(self, voltage_v: float, external_torque_nm: float, dt_s: float) -> DcMotorState:
         """Advance by dt_s with V and tau_ext held; updates and returns `self.state`."""

@@ -106,12 +106,6 @@ def segments_distances(points: np.ndarray, polyline: np.ndarray) -> np.ndarray:
     return np.min(np.hypot(d[..., 0], d[..., 1]), axis=1)
 
 
-def segment_distance(p: Point, a: Point, b: Point) -> float:
-    ex, ey = b[0] - a[0], b[1] - a[1]
-    t = max(0.0, min(1.0, ((p[0] - a[0]) * ex + (p[1] - a[1]) * ey) / (ex * ex + ey * ey)))
-    return math.dist(p, (a[0] + t * ex, a[1] + t * ey))
-
-
 def reachable(chain: Chain, pose: tuple[float, float, float]) -> bool:
     """The wrist (one link behind the tip) within the other links' reach of the base."""
     wrist = (pose[0] - chain.link_m * math.cos(pose[2]), pose[1] - chain.link_m * math.sin(pose[2]))

@@ -52,9 +52,6 @@ class TimeGrants:
         until = MAX_TIME_NS if duration_ns == UNBOUNDED else min(now_ns + duration_ns, MAX_TIME_NS)
         self._grants[client] = Grant(until, wake)
 
-    def grant_of(self, client: int) -> Grant | None:
-        return self._grants.get(client)
-
     def horizon_ns(self) -> int | None:
         """The least grant's end; None while some lockstep client holds time (no grant, or a
         woken one not yet ended), MAX_TIME_NS with no lockstep client at all."""
