@@ -122,14 +122,16 @@ class WholeArmScenario(Scenario):
         super().__init__(world, params or {})
         p = self.params
         layout, object_kind = p["layout"], p["object"]
-        object_pose = _pose(layout, p["object_x_mm"], p["object_y_mm"], p["object_angle_deg"])
+        self.config = load_whole_arm_params(layout)
+        object_pose = _pose(
+            self.config.placement, p["object_x_mm"], p["object_y_mm"], p["object_angle_deg"]
+        )
         plan = _read_plan(p["plan"])
         kernel = world.kernel
         self.wire = world.wire(CHANNEL, BITRATE_BPS)
         self.stats = BusStatistics.attach(self.wire)
         self.layout = layout
         self.command_rate_hz = command_rate_hz = p["command_rate_hz"]
-        self.config = load_whole_arm_params(layout)
         planner_params, _ = load_planner_params()
         start_deg = tuple(
             math.degrees(q) for arm in self.config.arms for q in arm.initial_joint_angles_rad
@@ -259,12 +261,11 @@ class WholeArmScenario(Scenario):
 
 
 def _pose(
-    layout: str, x_mm: float | None, y_mm: float | None, angle_deg: float | None
+    place: ObjectPlacement, x_mm: float | None, y_mm: float | None, angle_deg: float | None
 ) -> tuple[float, float, float] | None:
     """The object's pose with any unset part from the layout's placement; None if all unset."""
     if x_mm is None and y_mm is None and angle_deg is None:
         return None
-    place = load_whole_arm_params(layout).placement
     return (
         place.x_m if x_mm is None else x_mm / 1000.0,
         place.y_m if y_mm is None else y_mm / 1000.0,
